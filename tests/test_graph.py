@@ -1,0 +1,224 @@
+"""Landmark graph: Floyd-Warshall vs scipy, farthest-point vs a numpy reference, edge rule,
+masks, and plan_path on hand-made graphs (incl. the unreachable-goal fallback)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.sparse.csgraph import shortest_path
+
+from cqm_jax import graph as G
+
+
+def euclid(a, b):
+    return jnp.linalg.norm(a[..., :2] - b[..., :2], axis=-1)
+
+
+def pairwise(a, b):
+    return euclid(a[:, None, :], b[None, :, :])
+
+
+def random_graphs(rng, batch, n):
+    w = rng.uniform(0.1, 5.0, (batch, n, n))
+    keep = rng.uniform(size=(batch, n, n)) < 0.25
+    keep[:, : n // 2, n // 2:] = False  # block structure: second half never reached from first
+    keep[0, :, 3] = False  # node 3 of graph 0 has no incoming edge at all
+    w = np.where(keep, w, np.inf)
+    for b in range(batch):
+        np.fill_diagonal(w[b], np.inf)
+    return w
+
+
+def scipy_path(pred, i, j):
+    path = [j]
+    while path[-1] != i:
+        path.append(pred[i, path[-1]])
+    return path[::-1]
+
+
+def test_floyd_warshall_matches_scipy():
+    rng = np.random.default_rng(0)
+    n, batch = 14, 6
+    w = random_graphs(rng, batch, n)
+    geo, nh = jax.jit(jax.vmap(G.floyd_warshall))(jnp.asarray(w, jnp.float32))
+    geo, nh = np.asarray(geo), np.asarray(nh)
+    n_unreach = 0
+    for b in range(batch):
+        ref, pred = shortest_path(np.where(np.isfinite(w[b]), w[b], 0.0), method="FW",
+                                  directed=True, return_predecessors=True)
+        np.testing.assert_allclose(geo[b], ref, rtol=1e-5)
+        for i in range(n):
+            assert nh[b, i, i] == i
+            for j in range(n):
+                if not np.isfinite(ref[i, j]):
+                    assert nh[b, i, j] == -1
+                    n_unreach += 1
+                    continue
+                path = [i]
+                while path[-1] != j and len(path) <= n:
+                    path.append(nh[b, path[-1], j])
+                assert path == scipy_path(pred, i, j)
+                np.testing.assert_allclose(sum(w[b, p, q] for p, q in zip(path[:-1], path[1:])),
+                                           ref[i, j], rtol=1e-5)
+    assert n_unreach > batch * (n // 2) ** 2  # the disconnected parts were exercised
+
+
+def fps_reference(dist, mask, n_select, min_sep=0.0):
+    dl = np.where(mask, np.inf, -np.inf)
+    out = []
+    for _ in range(n_select):
+        far = int(np.argmax(dl))
+        if not dl[far] > min_sep:
+            break
+        out.append(far)
+        dl = np.minimum(dl, np.maximum(dist[far], 0.0))
+        dl[far] = -np.inf
+    return out
+
+
+@pytest.mark.parametrize("n_select,min_sep", [(8, 0.0), (25, 0.0), (25, 0.9)])
+def test_farthest_point_matches_reference(n_select, min_sep):
+    rng = np.random.default_rng(n_select)
+    m = 20
+    dist = rng.uniform(0.0, 3.0, (m, m))  # directed: not symmetric
+    mask = rng.uniform(size=m) < 0.8
+    fps = jax.jit(G.farthest_point_sample, static_argnums=2)
+    idx, sel = fps(jnp.asarray(dist), jnp.asarray(mask), n_select, min_sep)
+    ref = fps_reference(dist, mask, n_select, min_sep)
+    assert np.asarray(sel).sum() == len(ref)
+    assert list(np.asarray(idx)[np.asarray(sel)]) == ref
+    assert np.all(mask[np.asarray(idx)[np.asarray(sel)]])
+    if n_select > mask.sum() and min_sep == 0.0:
+        assert len(ref) == mask.sum()
+
+
+def build(cands, mask, cutoff, max_nodes, codes=None):
+    return G.build_graph(cands, mask, pairwise, max_nodes, cutoff, cand_codes=codes)
+
+
+build_jit = jax.jit(build, static_argnums=3)
+
+
+def test_build_graph_edges_masks_and_geodesics():
+    rng = np.random.default_rng(3)
+    m = 24
+    cands = np.concatenate([rng.uniform(-5, 5, (m, 2)), rng.normal(size=(m, 2))], 1)
+    mask = np.ones(m, bool)
+    mask[[2, 7, 11]] = False
+    g = build_jit(jnp.asarray(cands, jnp.float32), jnp.asarray(mask), 2.0, 30)
+    nm = np.asarray(g.node_mask)
+    assert nm.sum() == mask.sum()  # capacity 30 > 21 valid: all kept, rest masked
+    codes = np.asarray(g.node_code)[nm]
+    assert sorted(codes) == list(np.flatnonzero(mask))  # no masked candidate became a node
+    assert np.all(np.asarray(g.node_code)[~nm] == -1)
+    nodes = np.asarray(g.nodes)[nm]
+    np.testing.assert_allclose(nodes, cands[codes], rtol=1e-6)
+    d = np.linalg.norm(nodes[:, None, :2] - nodes[None, :, :2], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    ref_edge = (d < 2.0) | (d < 1.2 * d.min(1, keepdims=True))
+    ed = np.asarray(g.edge_dist)
+    assert np.all(np.isinf(ed[~nm])) and np.all(np.isinf(ed[:, ~nm]))
+    np.testing.assert_array_equal(np.isfinite(ed[np.ix_(nm, nm)]), ref_edge)
+    ref = shortest_path(np.where(ref_edge, d, 0.0), directed=True)
+    np.testing.assert_allclose(np.asarray(g.geodesic)[np.ix_(nm, nm)], ref, rtol=1e-5)
+
+
+def test_build_graph_sparsifies_and_dedups_codes():
+    # 40 candidates on 8 codes (5 copies each); like a learned critic, d(x -> x) = 0.5 > 0,
+    # so only the code identity can tell the copies apart
+    rng = np.random.default_rng(4)
+    base = rng.uniform(-6, 6, (8, 4))
+    codes = np.repeat(np.arange(8), 5)
+    offset = lambda a, b: pairwise(a, b) + 0.5
+    g = jax.jit(lambda c, k: G.build_graph(c, jnp.ones(40, bool), offset, 30, 3.0, cand_codes=k))(
+        jnp.asarray(base[codes], jnp.float32), jnp.asarray(codes))
+    nm = np.asarray(g.node_mask)
+    assert nm.sum() == 8 and sorted(np.asarray(g.node_code)[nm]) == list(range(8))
+    # capacity binding: 40 distinct candidates, 10 nodes, no code dedup
+    cands = rng.uniform(-6, 6, (40, 4))
+    g = build_jit(jnp.asarray(cands, jnp.float32), jnp.ones(40, bool), 3.0, 10)
+    d = np.linalg.norm(cands[:, None, :2] - cands[None, :, :2], axis=-1)
+    assert list(np.asarray(g.node_code)) == fps_reference(d, np.ones(40, bool), 10)
+
+
+# hand-made chain: nodes at x = 0, 2, 4, 6, 8; neighbours linked (cutoff 2.5)
+CHAIN = np.array([[x, 0.0, 0.0] for x in (0, 2, 4, 6, 8)], np.float32)
+
+
+def chain_graph(xs=(0, 2, 4, 6, 8), capacity=7):
+    cands = np.zeros((capacity, 3), np.float32)
+    cands[: len(xs), 0] = xs
+    mask = np.arange(capacity) < len(xs)
+    return build_jit(jnp.asarray(cands), jnp.asarray(mask), 2.5, capacity)
+
+
+@jax.jit
+def plan5(g, start, goal):
+    return G.plan_path(g, start, goal, euclid, 5)
+
+
+def test_plan_path_chain_truncation_direct_and_ablation():
+    g = chain_graph()
+    start, goal = jnp.array([-0.5, 0, 0.0]), jnp.array([8.5, 0, 0.0])
+    p = jax.jit(lambda g, s, t: G.plan_path(g, s, t, euclid, 8))(g, start, goal)
+    assert int(p.count) == 6 and bool(p.reachable)
+    np.testing.assert_allclose(np.asarray(p.waypoints)[:5, 0], [0, 2, 4, 6, 8])
+    np.testing.assert_allclose(np.asarray(p.waypoints)[5:], np.tile(goal, (3, 1)))
+    np.testing.assert_allclose(np.asarray(p.budgets), [0.5, 2, 2, 2, 2, 0.5, 0, 0], rtol=1e-5)
+    np.testing.assert_allclose(float(p.geodesic_length), 9.0, rtol=1e-5)
+    # capacity 5: the first 4 nodes then the goal, budget from the last kept node
+    p = plan5(g, start, goal)
+    assert int(p.count) == 5
+    np.testing.assert_allclose(np.asarray(p.waypoints)[:, 0], [0, 2, 4, 6, 8.5])
+    np.testing.assert_allclose(np.asarray(p.budgets), [0.5, 2, 2, 2, 2.5], rtol=1e-5)
+    # direct edge beats the detour through node 0
+    near = jnp.array([-0.5, 0.5, 0.0])
+    p = plan5(g, start, near)
+    assert int(p.count) == 1 and bool(p.reachable)
+    np.testing.assert_allclose(np.asarray(p.waypoints), np.tile(near, (5, 1)))
+    np.testing.assert_allclose(float(p.budgets[0]), 0.5, rtol=1e-5)
+    # "without planning": the goal alone, same geodesic length
+    p = jax.jit(lambda g, s, t: G.plan_path(g, s, t, euclid, 5, planning=False))(g, start, goal)
+    assert int(p.count) == 1 and bool(p.reachable)
+    np.testing.assert_allclose(np.asarray(p.waypoints)[0], goal)
+    np.testing.assert_allclose(float(p.geodesic_length), 9.0, rtol=1e-5)
+
+
+def test_plan_path_unreachable_goal_falls_back_to_nearest_reachable_node():
+    g = chain_graph(xs=(0, 2, 10, 12))  # two components: {0, 2} and {10, 12}
+    start, goal = jnp.array([-0.5, 0, 0.0]), jnp.array([12.5, 0, 0.0])
+    p = plan5(g, start, goal)
+    assert not bool(p.reachable) and int(p.count) == 3
+    np.testing.assert_allclose(np.asarray(p.waypoints)[:3, 0], [0, 2, 12.5])
+    np.testing.assert_allclose(np.asarray(p.budgets)[:3], [0.5, 2, 10.5], rtol=1e-5)
+    np.testing.assert_allclose(float(p.geodesic_length), 13.0, rtol=1e-5)
+    # batched over envs: one start on each side of the gap
+    starts = jnp.array([[-0.5, 0, 0.0], [9.5, 0, 0.0]])
+    pb = jax.jit(jax.vmap(lambda s: G.plan_path(g, s, goal, euclid, 5)))(starts)
+    np.testing.assert_array_equal(np.asarray(pb.reachable), [False, True])
+    np.testing.assert_array_equal(np.asarray(pb.count), [3, 3])
+    np.testing.assert_allclose(np.asarray(pb.waypoints)[1, :3, 0], [10, 12, 12.5])
+    # an empty graph: the start links straight to the goal
+    e = plan5(G.empty_graph(7, 3), start, goal)
+    assert int(e.count) == 1 and bool(e.reachable)
+    np.testing.assert_allclose(float(e.budgets[0]), 13.0, rtol=1e-5)
+
+
+def test_geodesic_from_start_and_no_graph_ablation():
+    g = chain_graph(xs=(0, 2, 4, 10))
+    start = jnp.array([-0.5, 0.0, 0.0])
+    geo = np.asarray(jax.jit(lambda g, s: G.geodesic_from_start(g, s, euclid))(g, start))
+    direct = np.asarray(G.geodesic_from_start(g, start, euclid, use_graph=False))
+    nm = np.asarray(g.node_mask)
+    order = np.argsort(np.asarray(g.nodes)[nm, 0])  # slots follow selection order, not x
+    np.testing.assert_allclose(geo[nm][order], [0.5, 2.5, 4.5, np.inf], rtol=1e-5)
+    np.testing.assert_allclose(direct[nm][order], [0.5, 2.5, 4.5, 10.5], rtol=1e-5)
+    assert np.all(np.isinf(geo[~nm])) and np.all(np.isinf(direct[~nm]))  # x=10 cut off
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="dist"):
+        G.floyd_warshall(jnp.zeros((3, 4)))
+    with pytest.raises(ValueError, match="n_select"):
+        G.farthest_point_sample(jnp.zeros((3, 3)), jnp.ones(3, bool), 0)
+    with pytest.raises(ValueError, match="max_waypoints"):
+        G.plan_path(G.empty_graph(4, 3), jnp.zeros(3), jnp.zeros(3), euclid, 0)

@@ -1,0 +1,138 @@
+"""Curriculum goal generation (paper Sec. 4.3): count-based uncertainty, Eq. 5, and the
+final-goal mixture weight alpha of Eq. 6 from Gaussian-KDE KL divergences."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class CurriculumState:
+    counts: jax.Array  # (K,) N(l_i): visits of each VQ code since the last graph rebuild
+
+
+def init_curriculum(num_codes: int) -> CurriculumState:
+    if num_codes < 1:
+        raise ValueError(f"num_codes must be >= 1, got {num_codes}")
+    return CurriculumState(counts=jnp.zeros((num_codes,), jnp.float32))
+
+
+def reset_counts(state: CurriculumState) -> CurriculumState:
+    """Counts are re-initialised whenever the graph is rebuilt (Sec. 4.3)."""
+    return state.replace(counts=jnp.zeros_like(state.counts))
+
+
+def update_counts(state: CurriculumState, codes_idx: jax.Array,
+                  mask: jax.Array | None = None) -> CurriculumState:
+    """Add the codes of recently visited observations (any shape; ``mask`` same shape)."""
+    codes = codes_idx.reshape(-1)
+    w = jnp.ones(codes.shape, jnp.float32) if mask is None else mask.reshape(-1).astype(jnp.float32)
+    return state.replace(counts=state.counts.at[codes].add(w, mode="drop"))
+
+
+def uncertainty(state: CurriculumState, eps: float | jax.Array = 1e-3) -> jax.Array:
+    """eta(l_i) = 1 / (mu(l_i) + eps), mu = N(l_i) / sum_j N(l_j) (Eq. 5's weight): (K,).
+
+    With no counts at all mu is taken as 0 everywhere (all codes equally uncertain).
+    ``eps`` is ours (the paper gives no value); it may be traced.
+    """
+    mu = state.counts / jnp.maximum(jnp.sum(state.counts), 1.0)
+    return 1.0 / (mu + eps)
+
+
+def node_uncertainty(state: CurriculumState, node_code: jax.Array,
+                     eps: float | jax.Array = 1e-3) -> jax.Array:
+    """eta for graph nodes via their VQ code (``GraphState.node_code``; -1 slots get 0)."""
+    eta = uncertainty(state, eps)
+    return jnp.where(node_code >= 0, eta[jnp.maximum(node_code, 0)], 0.0)
+
+
+def sample_curriculum_goal(key: jax.Array, landmarks: jax.Array, node_mask: jax.Array,
+                           dist_from_start: jax.Array, eta: jax.Array, top_k: int = 20):
+    """Eq. 5: ``argmax_{l_i in L^top-k} eta(l_i) * u_i``, ``u_i ~ U(0, 1)``.
+
+    ``L^top-k``: the ``top_k`` valid nodes with the largest TemporalDist^G from the start
+    (``dist_from_start``, e.g. ``graph.geodesic_from_start``). Nodes unreachable from the start
+    (inf) are excluded (ours): an inf geodesic marks a landmark the agent has no known route to,
+    often a code decoded off the explored area. If no valid node is reachable, the pick is among
+    all valid nodes by eta alone. Returns ``(goal_obs (obs,), idx ())``; ``idx = -1`` (goal =
+    ``landmarks[0]``) when the graph has no valid node: use the final goal then.
+    Note ``argmax eta_i u_i`` picks i with probability increasing in eta_i, but not
+    proportional to it (two items: P(1) = 1 - eta_2 / (2 eta_1) for eta_1 >= eta_2).
+    """
+    n = landmarks.shape[0]
+    if not 1 <= top_k <= n:
+        raise ValueError(f"top_k must be in [1, {n}] (graph capacity), got {top_k}")
+    node_mask = node_mask.astype(bool)
+    reach = node_mask & jnp.isfinite(dist_from_start)
+    k_top, k_all = jax.random.split(key)
+    top_score, top_idx = jax.lax.top_k(jnp.where(reach, dist_from_start, -jnp.inf), top_k)
+    weighted = jnp.where(jnp.isfinite(top_score), eta[top_idx] * jax.random.uniform(k_top, (top_k,)),
+                         -jnp.inf)
+    pick_top = top_idx[jnp.argmax(weighted)]
+    weighted_all = jnp.where(node_mask, eta * jax.random.uniform(k_all, (n,)), -jnp.inf)
+    pick = jnp.where(jnp.any(reach), pick_top, jnp.argmax(weighted_all))
+    idx = jnp.where(jnp.any(node_mask), pick, -1).astype(jnp.int32)
+    return landmarks[jnp.maximum(idx, 0)], idx
+
+
+def _zstats(x, mask):
+    w = mask.astype(jnp.float32)[:, None]
+    cnt = jnp.maximum(jnp.sum(w), 1.0)
+    mean = jnp.sum(x * w, 0) / cnt
+    std = jnp.sqrt(jnp.sum(((x - mean) ** 2) * w, 0) / cnt)
+    return mean, std + 1e-4  # MEGA's KernelDensityModule adds 1e-4 to the std
+
+
+def _kde_logpdf(x, y, y_mask, bandwidth, chunk_size):
+    """log of the Gaussian KDE of samples ``y`` (masked) at points ``x``: (N,)."""
+    d = x.shape[-1]
+    inv = 1.0 / (2.0 * bandwidth ** 2)
+    y_sq = jnp.sum(y ** 2, -1)
+    logm = jnp.log(jnp.maximum(jnp.sum(y_mask), 1.0))
+    const = -0.5 * d * jnp.log(2.0 * jnp.pi * bandwidth ** 2)
+
+    def one(xi):
+        d2 = jnp.maximum(jnp.sum(xi ** 2) + y_sq - 2.0 * jnp.dot(
+            y, xi, precision=jax.lax.Precision.HIGHEST), 0.0)
+        return jax.nn.logsumexp(jnp.where(y_mask, -d2 * inv, -jnp.inf))
+
+    return jax.lax.map(one, x, batch_size=min(chunk_size, x.shape[0])) - logm + const
+
+
+def kde_kl(samples_p: jax.Array, samples_q: jax.Array, bandwidth: float | jax.Array = 0.1,
+           mask_p: jax.Array | None = None, mask_q: jax.Array | None = None,
+           chunk_size: int = 1024) -> jax.Array:
+    """Monte-Carlo KL(p || q) of two Gaussian KDEs (Eq. 6's D_KL(p_gf || p_ag)).
+
+    ``p``: final-goal samples, ``q``: achieved samples (recent buffer). Both are z-normalised
+    by the masked mean and std of the q (achieved) samples (MEGA style; std + 1e-4), each KDE
+    puts an isotropic Gaussian of std ``bandwidth`` (traced ok) on its samples, and
+    ``KL = mean_{x ~ p samples} [log p_kde(x) - log q_kde(x)]`` (x includes its own kernel in
+    p_kde, as sklearn's score_samples on training points does), by log-sum-exp. The (N, M)
+    kernel matrix is evaluated ``chunk_size`` rows at a time with ``lax.map``.
+    """
+    if samples_p.ndim != 2 or samples_q.ndim != 2 or samples_p.shape[1] != samples_q.shape[1]:
+        raise ValueError(f"samples must be (N, d) and (M, d), got {samples_p.shape}, "
+                         f"{samples_q.shape}")
+    mask_p = jnp.ones(samples_p.shape[:1], bool) if mask_p is None else mask_p.astype(bool)
+    mask_q = jnp.ones(samples_q.shape[:1], bool) if mask_q is None else mask_q.astype(bool)
+    mean, std = _zstats(samples_q.astype(jnp.float32), mask_q)
+    p = (samples_p.astype(jnp.float32) - mean) / std
+    q = (samples_q.astype(jnp.float32) - mean) / std
+    bandwidth = jnp.asarray(bandwidth, jnp.float32)
+    log_p = _kde_logpdf(p, p, mask_p, bandwidth, chunk_size)
+    log_q = _kde_logpdf(p, q, mask_q, bandwidth, chunk_size)
+    w = mask_p.astype(jnp.float32)
+    return jnp.sum(jnp.where(mask_p, log_p - log_q, 0.0)) / jnp.maximum(jnp.sum(w), 1.0)
+
+
+def mixture_alpha(kl: jax.Array, beta: float | jax.Array, kappa: float | jax.Array) -> jax.Array:
+    """Eq. 6's mixture weight ``alpha = 1 / max(beta + kappa * KL, 1)`` in (0, 1].
+
+    Paper values (SPEC): beta/kappa = -20/1 (Point state envs), -3/2e-3 (Ant, -Viz). alpha = 1
+    while beta + kappa KL <= 1, then decays as 1/(kappa KL). The "without goal convergence"
+    ablation uses alpha = 0 instead (the trainer's switch).
+    """
+    return 1.0 / jnp.maximum(beta + kappa * kl, 1.0)

@@ -1,0 +1,401 @@
+"""Goal-conditioned TD3 and SAC with a graph critic, as pure functions (SPEC section 2, "Agent").
+
+`make_agent(kind, ...)` returns an `Agent` whose `init / act / update / temporal_distance` are pure
+functions of an `AgentState` pytree: they jit, `lax.scan` and `vmap` over seeds and over the
+float32 `hparams` dict (sweeps) with no retrace. Static: shapes, gamma, the update intervals.
+
+All learning happens in the *normalised* action space [-1, 1]^d (`a_unit`); `act` returns actions
+in [low, high]. Observations and goals go through one running mean/std normaliser (ours, as in
+HER's baselines: (x - mean) / max(std, 1e-2), clipped to +-5), updated from each batch after the
+gradient step, so the very first step sees raw inputs.
+
+Losses (B = batch, y clipped to [-1/(1-gamma), 0] since rewards are 0/-1 and there is no
+termination: every transition bootstraps):
+- TD3 (Fujimoto et al. 2018) critic: `y = r + gamma * min_i Q'_i(o', clip(pi'(o', g) + eps), g)`,
+  `eps = clip(N(0, policy_noise^2), +-noise_clip)` (in unit actions, i.e. scaled by a_max);
+  `L_Q = sum_i mean_B (Q_i(o, g, a) - y)^2`.
+  TD3 actor: `L_pi = -mean_B Q_1(o, g, pi(o, g)) + action_l2 * mean_{B,d} pi(o, g)^2`.
+- SAC (Haarnoja et al. 2018): `y = r + gamma * (min_i Q'_i(o', a', g) - alpha log pi(a'|o', g))`,
+  `a' ~ pi(.|o', g)`; `L_pi = mean_B (alpha log pi(a|o, g) - min_i Q_i(o, g, a))`, `a ~ pi`;
+  `L_alpha = -mean_B log_alpha * (log pi(a|o, g) + target_entropy)`, target_entropy = -d.
+- Graph critic (paper Appendix D.3, after DHRL): a second twin critic trained on its own batch
+  (the caller samples it with HER ratio 1.0) with the TD3 critic loss above, its target action
+  from the agent's *target actor* (TD3: with the same smoothing noise; SAC: the tanh-mean of the
+  target actor, no entropy term), so that Q counts steps and `TemporalDist` (paper Eq. 3) reads
+  `d(o_i -> o_j) = log_gamma(1 + (1 - gamma) min_i Q^graph_i(o_i, pi(o_i, o_j), o_j))`.
+
+Schedule per `update` call (one gradient step): critic and graph critic every step; actor (and
+SAC's temperature) when `step % actor_every == 0` (`lax.cond`); Polyak targets
+`theta' <- (1 - tau) theta' + tau theta` for actor, critic and graph critic when
+`step % target_every == 0` (masked with `jnp.where`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Sequence
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from cqm_jax.networks import (DeterministicActor, TanhGaussianActor, TwinCritic,
+                              normalise_action, unnormalise_action)
+
+AGENT_KINDS = ("td3", "sac")
+_COMMON_HPARAMS = {"actor_lr": 1e-4, "critic_lr": 1e-3, "tau": 0.005}
+_KIND_HPARAMS = {
+    "td3": {"expl_noise": 0.1, "random_eps": 0.2, "policy_noise": 0.05, "noise_clip": 0.5,
+            "action_l2": 0.01},
+    "sac": {"alpha_lr": 3e-4},
+}
+_NORM_STD_MIN, _NORM_CLIP = 1e-2, 5.0
+_TD_ARG_MIN = 1e-6  # floor of 1 + (1 - gamma) Q, so TemporalDist <= log(1e-6) / log(gamma)
+
+
+def _check_kind(kind: str) -> None:
+    if kind not in AGENT_KINDS:
+        raise ValueError(f"kind must be one of {AGENT_KINDS}, got {kind!r}")
+
+
+def default_agent_hparams(kind: str) -> dict:
+    """The paper's values (SPEC section 2) as float32 scalars; SAC's alpha_lr is ours (3e-4)."""
+    _check_kind(kind)
+    values = {**_COMMON_HPARAMS, **_KIND_HPARAMS[kind]}
+    return {name: jnp.float32(v) for name, v in values.items()}
+
+
+def check_agent_hparams(kind: str, hparams: dict) -> None:
+    """Raise ValueError naming any hyperparameter `kind` needs that `hparams` lacks.
+
+    Extra keys are allowed: the trainer keeps agent, HER and curriculum scalars in one dict.
+    """
+    _check_kind(kind)
+    missing = sorted((set(_COMMON_HPARAMS) | set(_KIND_HPARAMS[kind])) - set(hparams))
+    if missing:
+        raise ValueError(f"hparams for kind={kind!r} lack {missing}")
+
+
+@struct.dataclass
+class NormState:
+    count: jax.Array  # () float32
+    mean: jax.Array  # (obs_size,)
+    var: jax.Array  # (obs_size,)
+
+
+@struct.dataclass
+class AgentState:
+    actor_params: Any
+    critic_params: Any
+    target_actor_params: Any  # TD3 target policy; for SAC used only by the graph critic target
+    target_critic_params: Any
+    graph_params: Any  # graph twin critic (TemporalDist)
+    target_graph_params: Any
+    actor_opt_state: Any  # optax.scale_by_adam states
+    critic_opt_state: Any
+    graph_opt_state: Any
+    log_alpha: jax.Array  # () SAC log-temperature (unused by TD3)
+    alpha_opt_state: Any
+    norm: NormState
+    step: jax.Array  # () int32, number of update calls so far
+
+
+_ADAM = optax.scale_by_adam()
+
+
+def _adam_step(params, grads, opt_state, lr):
+    """Adam direction from optax, scaled by the (possibly traced) learning rate."""
+    updates, opt_state = _ADAM.update(grads, opt_state, params)
+    updates = jax.tree.map(lambda u: -lr * u, updates)
+    return optax.apply_updates(params, updates), opt_state
+
+
+def _twin_mse(q, target):
+    """sum over the two heads of mean_B (Q_i - y)^2; q (2, B), target (B,)."""
+    return jnp.sum(jnp.mean(jnp.square(q - target[None]), axis=-1))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Agent:
+    """A TD3 or SAC agent; build it with `make_agent`. Methods are pure functions."""
+
+    kind: str
+    obs_size: int
+    action_size: int
+    action_low: np.ndarray
+    action_high: np.ndarray
+    hidden: tuple
+    gamma: float
+    actor_every: int
+    target_every: int
+    init_alpha: float
+    normalize_obs: bool
+    actor: Any = dataclasses.field(repr=False)
+    critic: Any = dataclasses.field(repr=False)
+
+    @property
+    def q_min(self) -> float:
+        return -1.0 / (1.0 - self.gamma)
+
+    # ---- helpers -----------------------------------------------------------------------------
+    def normalise_obs(self, norm: NormState, x):
+        """(x - mean) / max(std, 1e-2) clipped to +-5 (identity when normalize_obs=False)."""
+        if not self.normalize_obs:
+            return x.astype(jnp.float32)
+        std = jnp.maximum(jnp.sqrt(norm.var), _NORM_STD_MIN)
+        return jnp.clip((x.astype(jnp.float32) - norm.mean) / std, -_NORM_CLIP, _NORM_CLIP)
+
+    def _update_norm(self, norm: NormState, x) -> NormState:
+        """Chan et al.'s parallel mean/variance update with the rows of x (B, obs_size)."""
+        x = x.astype(jnp.float32)
+        n_b = jnp.float32(x.shape[0])
+        mean_b, var_b = jnp.mean(x, 0), jnp.var(x, 0)
+        total = norm.count + n_b
+        delta = mean_b - norm.mean
+        mean = norm.mean + delta * n_b / total
+        m2 = norm.var * norm.count + var_b * n_b + jnp.square(delta) * norm.count * n_b / total
+        return NormState(count=total, mean=mean, var=m2 / total)
+
+    def _unit(self, action):
+        return normalise_action(action, jnp.asarray(self.action_low), jnp.asarray(self.action_high))
+
+    def policy_unit(self, actor_params, o, g):
+        """Deterministic policy in unit actions (TD3: pi(o, g); SAC: tanh of the Gaussian mean).
+
+        o and g are already normalised.
+        """
+        if self.kind == "td3":
+            return self._unit(self.actor.apply(actor_params, o, g))
+        return TanhGaussianActor.mode(self.actor.apply(actor_params, o, g))
+
+    def _smoothed_target_action(self, actor_params, o, g, key, hparams):
+        """TD3 target-policy smoothing, or SAC's deterministic target action (graph critic)."""
+        a = self.policy_unit(actor_params, o, g)
+        if self.kind == "sac":
+            return a
+        noise = hparams["policy_noise"] * jax.random.normal(key, a.shape)
+        noise = jnp.clip(noise, -hparams["noise_clip"], hparams["noise_clip"])
+        return jnp.clip(a + noise, -1.0, 1.0)
+
+    # ---- public API --------------------------------------------------------------------------
+    def init(self, key: jax.Array) -> AgentState:
+        """Fresh parameters (targets are copies), Adam states, alpha = init_alpha, step 0."""
+        k_actor, k_critic, k_graph = jax.random.split(key, 3)
+        o = jnp.zeros((1, self.obs_size), jnp.float32)
+        a = jnp.zeros((1, self.action_size), jnp.float32)
+        actor_params = self.actor.init(k_actor, o, o)
+        critic_params = self.critic.init(k_critic, o, o, a)
+        graph_params = self.critic.init(k_graph, o, o, a)
+        log_alpha = jnp.log(jnp.float32(self.init_alpha))
+        return AgentState(
+            actor_params=actor_params, critic_params=critic_params,
+            target_actor_params=actor_params, target_critic_params=critic_params,
+            graph_params=graph_params, target_graph_params=graph_params,
+            actor_opt_state=_ADAM.init(actor_params), critic_opt_state=_ADAM.init(critic_params),
+            graph_opt_state=_ADAM.init(graph_params), log_alpha=log_alpha,
+            alpha_opt_state=_ADAM.init(log_alpha),
+            norm=NormState(count=jnp.float32(0.0), mean=jnp.zeros(self.obs_size, jnp.float32),
+                           var=jnp.ones(self.obs_size, jnp.float32)),
+            step=jnp.zeros((), jnp.int32))
+
+    def act(self, state: AgentState, obs, goal, key, hparams: dict, explore: bool):
+        """Actions in [low, high] for obs/goal of shape (..., obs_size); `explore` is static.
+
+        TD3 explore: pi + N(0, (expl_noise * a_max)^2), clipped, and with probability
+        random_eps a uniform-random action instead. SAC explore: a sample of pi. Not exploring:
+        the deterministic policy (TD3 pi, SAC tanh(mean)).
+        """
+        check_agent_hparams(self.kind, hparams)
+        o, g = self.normalise_obs(state.norm, obs), self.normalise_obs(state.norm, goal)
+        if not explore:
+            a = self.policy_unit(state.actor_params, o, g)
+        elif self.kind == "sac":
+            a = self.actor.apply(state.actor_params, o, g).sample(seed=key)
+        else:
+            k_noise, k_rand, k_mask = jax.random.split(key, 3)
+            a = self.policy_unit(state.actor_params, o, g)
+            a = jnp.clip(a + hparams["expl_noise"] * jax.random.normal(k_noise, a.shape), -1, 1)
+            rand = jax.random.uniform(k_rand, a.shape, minval=-1.0, maxval=1.0)
+            use_rand = jax.random.uniform(k_mask, a.shape[:-1] + (1,)) < hparams["random_eps"]
+            a = jnp.where(use_rand, rand, a)
+        return unnormalise_action(a, jnp.asarray(self.action_low), jnp.asarray(self.action_high))
+
+    def critic_target(self, state: AgentState, next_o, g, reward, key, hparams):
+        """TD target y (B,) for the agent's critic, inputs normalised, clipped to [q_min, 0]."""
+        if self.kind == "td3":
+            a_next = self._smoothed_target_action(state.target_actor_params, next_o, g, key,
+                                                  hparams)
+            bonus = 0.0
+        else:
+            a_next, logp = self.actor.apply(state.actor_params, next_o, g).sample_and_log_prob(
+                seed=key)
+            bonus = -jnp.exp(state.log_alpha) * logp
+        q_next = jnp.min(self.critic.apply(state.target_critic_params, next_o, g, a_next), 0)
+        return jnp.clip(reward + self.gamma * (q_next + bonus), self.q_min, 0.0)
+
+    def graph_target(self, state: AgentState, next_o, g, reward, key, hparams):
+        """TD target (B,) for the graph critic: the target actor's action, no entropy term."""
+        a_next = self._smoothed_target_action(state.target_actor_params, next_o, g, key, hparams)
+        q_next = jnp.min(self.critic.apply(state.target_graph_params, next_o, g, a_next), 0)
+        return jnp.clip(reward + self.gamma * q_next, self.q_min, 0.0)
+
+    def actor_loss(self, actor_params, critic_params, log_alpha, o, g, key, hparams):
+        """(L_pi, log pi (B,) or zeros) per the module docstring; inputs normalised."""
+        if self.kind == "td3":
+            a = self._unit(self.actor.apply(actor_params, o, g))
+            q1 = self.critic.apply(critic_params, o, g, a)[0]
+            loss = -jnp.mean(q1) + hparams["action_l2"] * jnp.mean(jnp.square(a))
+            return loss, jnp.zeros(o.shape[:-1])
+        a, logp = self.actor.apply(actor_params, o, g).sample_and_log_prob(seed=key)
+        q = jnp.min(self.critic.apply(critic_params, o, g, a), 0)
+        return jnp.mean(jax.lax.stop_gradient(jnp.exp(log_alpha)) * logp - q), logp
+
+    def update(self, state: AgentState, batch, graph_batch, key, hparams: dict):
+        """One gradient step of critic, graph critic, and (on schedule) actor, alpha, targets.
+
+        batch / graph_batch: `buffer.Batch` with obs, action, next_obs, goal (B, .), reward (B,).
+        Returns (new AgentState, metrics dict of float32 scalars, the same keys for both kinds).
+        """
+        check_agent_hparams(self.kind, hparams)
+        chex.assert_rank([batch.obs, batch.reward], [2, 1])
+        k_critic, k_actor, k_graph = jax.random.split(key, 3)
+        norm = lambda x: self.normalise_obs(state.norm, x)  # noqa: E731
+        o, g, o2 = norm(batch.obs), norm(batch.goal), norm(batch.next_obs)
+
+        # Critic.
+        y = self.critic_target(state, o2, g, batch.reward, k_critic, hparams)
+        a = self._unit(batch.action)
+
+        def critic_loss(params):
+            q = self.critic.apply(params, o, g, a)
+            return _twin_mse(q, y), q
+
+        (c_loss, q), grads = jax.value_and_grad(critic_loss, has_aux=True)(state.critic_params)
+        critic_params, critic_opt = _adam_step(state.critic_params, grads,
+                                               state.critic_opt_state, hparams["critic_lr"])
+
+        # Actor and temperature, every actor_every steps (on the fresh critic, as TD3 does).
+        def actor_step(_):
+            (a_loss, logp), grads = jax.value_and_grad(self.actor_loss, has_aux=True)(
+                state.actor_params, critic_params, state.log_alpha, o, g, k_actor, hparams)
+            actor_params, actor_opt = _adam_step(state.actor_params, grads,
+                                                 state.actor_opt_state, hparams["actor_lr"])
+            log_alpha, alpha_opt, al_loss = state.log_alpha, state.alpha_opt_state, 0.0
+            if self.kind == "sac":
+                err = jax.lax.stop_gradient(logp - self.action_size)  # log pi + target_entropy
+                alpha_loss = lambda la: -jnp.mean(la * err)  # noqa: E731
+                al_loss, grad = jax.value_and_grad(alpha_loss)(state.log_alpha)
+                log_alpha, alpha_opt = _adam_step(state.log_alpha, grad, state.alpha_opt_state,
+                                                  hparams["alpha_lr"])
+            return (actor_params, actor_opt, log_alpha, alpha_opt,
+                    jnp.float32(a_loss), jnp.float32(al_loss), -jnp.mean(logp))
+
+        def skip_actor(_):
+            return (state.actor_params, state.actor_opt_state, state.log_alpha,
+                    state.alpha_opt_state, jnp.float32(0), jnp.float32(0), jnp.float32(0))
+
+        do_actor = state.step % self.actor_every == 0
+        (actor_params, actor_opt, log_alpha, alpha_opt, a_loss, al_loss,
+         entropy) = jax.lax.cond(do_actor, actor_step, skip_actor, None)
+
+        # Graph critic on its own (fully relabelled) batch.
+        go, gg, go2 = norm(graph_batch.obs), norm(graph_batch.goal), norm(graph_batch.next_obs)
+        gy = self.graph_target(state, go2, gg, graph_batch.reward, k_graph, hparams)
+        ga = self._unit(graph_batch.action)
+
+        def graph_loss(params):
+            q = self.critic.apply(params, go, gg, ga)
+            return _twin_mse(q, gy), q
+
+        (g_loss, gq), grads = jax.value_and_grad(graph_loss, has_aux=True)(state.graph_params)
+        graph_params, graph_opt = _adam_step(state.graph_params, grads, state.graph_opt_state,
+                                             hparams["critic_lr"])
+
+        # Polyak targets on schedule.
+        do_target = state.step % self.target_every == 0
+        tau = hparams["tau"]
+
+        def polyak(target, online):
+            return jax.tree.map(
+                lambda t, p: jnp.where(do_target, (1.0 - tau) * t + tau * p, t), target, online)
+
+        new_state = state.replace(
+            actor_params=actor_params, critic_params=critic_params, graph_params=graph_params,
+            target_actor_params=polyak(state.target_actor_params, actor_params),
+            target_critic_params=polyak(state.target_critic_params, critic_params),
+            target_graph_params=polyak(state.target_graph_params, graph_params),
+            actor_opt_state=actor_opt, critic_opt_state=critic_opt, graph_opt_state=graph_opt,
+            log_alpha=log_alpha, alpha_opt_state=alpha_opt,
+            norm=self._update_norm(state.norm, batch.obs) if self.normalize_obs else state.norm,
+            step=state.step + 1)
+        metrics = {
+            "critic_loss": c_loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(y),
+            "actor_loss": a_loss, "alpha_loss": al_loss, "entropy": entropy,
+            "alpha": jnp.exp(log_alpha) if self.kind == "sac" else jnp.float32(0),
+            "actor_updated": do_actor.astype(jnp.float32),
+            "graph_critic_loss": g_loss, "graph_q_mean": jnp.mean(gq),
+            "graph_target_mean": jnp.mean(gy),
+        }
+        return new_state, metrics
+
+    def temporal_distance(self, state: AgentState, obs_i, obs_j):
+        """TemporalDist(o_i -> o_j) (paper Eq. 3, Appendix A.3), broadcast over leading dims.
+
+        `d = log_gamma(1 + (1 - gamma) Q)`, Q = min over the twin graph critics of
+        Q^graph(o_i, pi(o_i, o_j), o_j) with the online actor's deterministic action: the
+        minimum Q is the *larger* (pessimistic) distance. 1 + (1 - gamma) Q is floored at 1e-6
+        (Q just above -1/(1-gamma)) so d is finite, at most log(1e-6)/log(gamma) (1375 steps
+        at gamma 0.99), and d is clamped >= 0.
+        """
+        lead = jnp.broadcast_shapes(obs_i.shape[:-1], obs_j.shape[:-1])
+        o_i = jnp.broadcast_to(self.normalise_obs(state.norm, obs_i), lead + (self.obs_size,))
+        o_j = jnp.broadcast_to(self.normalise_obs(state.norm, obs_j), lead + (self.obs_size,))
+        a = self.policy_unit(state.actor_params, o_i, o_j)
+        q = jnp.min(self.critic.apply(state.graph_params, o_i, o_j, a), 0)
+        arg = jnp.clip(1.0 + (1.0 - self.gamma) * q, _TD_ARG_MIN, 1.0)
+        return jnp.maximum(jnp.log(arg) / math.log(self.gamma), 0.0)
+
+    def pairwise_temporal_distance(self, state: AgentState, obs_a, obs_b):
+        """All pairs: (N, obs), (M, obs) -> (N, M) with [n, m] = TemporalDist(a_n -> b_m)."""
+        return self.temporal_distance(state, obs_a[:, None, :], obs_b[None, :, :])
+
+
+def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_high,
+               hidden: Sequence[int] = (256, 256, 256), gamma: float = 0.99, actor_every: int = 2,
+               target_every: int = 10, init_alpha: float = 1.0,
+               normalize_obs: bool = True) -> Agent:
+    """Build a TD3 or SAC agent; actor and critics share `hidden` (paper: 3 x 256).
+
+    Raises ValueError naming the field for an unknown kind or a bad size, bound or interval.
+    """
+    _check_kind(kind)
+    for name, value in (("obs_size", obs_size), ("action_size", action_size),
+                        ("actor_every", actor_every), ("target_every", target_every)):
+        if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+            raise ValueError(f"{name} must be a positive int, got {value!r}")
+    hidden = tuple(hidden)
+    if not hidden or any(not isinstance(h, int) or h <= 0 for h in hidden):
+        raise ValueError(f"hidden must be a non-empty sequence of positive ints, got {hidden!r}")
+    if not 0.0 < gamma < 1.0:
+        raise ValueError(f"gamma must lie in (0, 1), got {gamma!r}")
+    if not init_alpha > 0.0:
+        raise ValueError(f"init_alpha must be > 0, got {init_alpha!r}")
+    low = np.asarray(action_low, np.float32).reshape(-1)
+    high = np.asarray(action_high, np.float32).reshape(-1)
+    if low.shape != (action_size,) or high.shape != (action_size,):
+        raise ValueError(f"action_low/action_high must have shape ({action_size},), got "
+                         f"{low.shape} and {high.shape}")
+    if not np.all(low < high):
+        raise ValueError(f"action_low must be < action_high, got {low} and {high}")
+    if kind == "td3":
+        actor = DeterministicActor(hidden, tuple(low.tolist()), tuple(high.tolist()))
+    else:
+        actor = TanhGaussianActor(hidden, action_size)
+    return Agent(kind=kind, obs_size=obs_size, action_size=action_size, action_low=low,
+                 action_high=high, hidden=hidden, gamma=float(gamma), actor_every=actor_every,
+                 target_every=target_every, init_alpha=float(init_alpha),
+                 normalize_obs=normalize_obs, actor=actor, critic=TwinCritic(hidden))

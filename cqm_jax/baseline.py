@@ -1,0 +1,218 @@
+"""The plain HER baseline: final goal only, no curriculum (paper Fig. 9, "without curriculum").
+
+One iteration (paper Algorithm 1 with the curriculum lines removed), for E parallel envs:
+1. reset each env with a final goal drawn by the env (or the goals handed in);
+2. roll out H = env.horizon steps in a `lax.scan`, acting on `pi(o_t, g_t)` where `g_t` comes from a
+   per-step goal-selection callback (default: the env's goal; the CQM trainer passes its waypoint
+   follower); the first `random_iterations` iterations (20, the paper's initial random rollouts:
+   one episode per env per iteration) act uniformly at random;
+3. store the E episodes in the replay buffer;
+4. `updates_per_iter` gradient steps in a `lax.scan`, each on an agent batch (HER ratio
+   `hparams["her_ratio"]`, 0.8) and a graph-critic batch (`hparams["graph_her_ratio"]`, 1.0).
+
+The pieces (`rollout`, `update_steps`, `iteration`, `evaluate`) are methods of `Baseline` so that the
+CQM trainer can call them with its own goals.
+
+Metrics of an episode (against the env's task goal `state.goal`, i.e. the final goal here):
+`success` = the last observation o_H reaches the goal (env.goal_reached), `success_any` = some
+o_1..o_H reaches it, `final_distance` = x-y distance from o_H to the goal; each is the mean over
+the E envs. `evaluate` reports the same for the deterministic policy (no noise, no random actions).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Optional
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from cqm_jax.agents import Agent, AgentState, default_agent_hparams
+from cqm_jax.buffer import DEFAULT_FUTURE_CAP, Buffer, BufferState
+
+# Update metrics that exist only on actor steps: averaged over those steps only.
+_ACTOR_METRICS = ("actor_loss", "alpha_loss", "entropy")
+
+
+def default_baseline_hparams(kind: str) -> dict:
+    """Agent hparams plus the two HER ratios (paper Appendix D table: 0.8 and 1.0)."""
+    return {**default_agent_hparams(kind), "her_ratio": jnp.float32(0.8),
+            "graph_her_ratio": jnp.float32(1.0)}
+
+
+@struct.dataclass
+class BaselineState:
+    agent: AgentState
+    buffer: BufferState
+    key: jax.Array  # PRNG key of this run
+    iteration: jax.Array  # () int32, iterations (rollouts of all E envs) done
+    env_steps: jax.Array  # () int32, env steps collected over all envs
+
+
+@struct.dataclass
+class Rollout:
+    obs: jax.Array  # (E, H + 1, obs_size) o_0..o_H
+    actions: jax.Array  # (E, H, action_size)
+    goals: jax.Array  # (E, H, obs_size) goal the agent was conditioned on at each step
+    task_goal: jax.Array  # (E, obs_size) the env's goal (set at reset)
+    reached: jax.Array  # (E, H) bool, o_{t+1} reaches task_goal
+    goal_carry: Any  # final carry of the goal callback
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Baseline:
+    """Static pieces of the loop; build with `make_baseline`. All methods are pure."""
+
+    env: Any
+    agent: Agent
+    buffer: Buffer
+    num_envs: int
+    updates_per_iter: int
+    batch_size: int
+    random_iterations: int
+    future_cap: int
+
+    def init(self, key: jax.Array) -> BaselineState:
+        k_agent, k_run = jax.random.split(key)
+        return BaselineState(agent=self.agent.init(k_agent), buffer=self.buffer.init(),
+                             key=k_run, iteration=jnp.zeros((), jnp.int32),
+                             env_steps=jnp.zeros((), jnp.int32))
+
+    def rollout(self, agent_state: AgentState, key, hparams: dict, random_actions=False,
+                reset_goals=None, goal_fn: Optional[Callable] = None, goal_carry=None,
+                explore: bool = True) -> Rollout:
+        """Roll out `num_envs` fresh episodes of env.horizon steps in one `lax.scan`.
+
+        random_actions: bool scalar (may be traced): act uniformly in [low, high] instead.
+        reset_goals: (E, obs_size) goals handed to env.reset, or None for the env's final goals.
+        goal_fn(carry, obs (E, obs), task_goal (E, obs), t) -> (carry, goal (E, obs)) picks the
+        goal to act on at step t (default: the task goal), starting from `goal_carry`.
+        explore (static): exploration noise of agent.act.
+        """
+        env, n = self.env, self.num_envs
+        key_reset, key_steps = jax.random.split(key)
+        reset_keys = jax.random.split(key_reset, n)
+        if reset_goals is None:
+            env_state = jax.vmap(lambda k: env.reset(k))(reset_keys)
+        else:
+            env_state = jax.vmap(env.reset)(reset_keys, reset_goals)
+        if goal_fn is None:
+            goal_fn = lambda carry, obs, task_goal, t: (carry, task_goal)  # noqa: E731
+        low = jnp.asarray(env.action_low, jnp.float32)
+        high = jnp.asarray(env.action_high, jnp.float32)
+
+        def _step(carry, xs):
+            state, g_carry = carry
+            t, step_key = xs
+            k_act, k_rand = jax.random.split(step_key)
+            g_carry, goal = goal_fn(g_carry, state.obs, state.goal, t)
+            action = self.agent.act(agent_state, state.obs, goal, k_act, hparams, explore)
+            rand = jax.random.uniform(k_rand, action.shape, minval=low, maxval=high)
+            action = jnp.where(random_actions, rand, action)
+            next_state = jax.vmap(env.step)(state, action)
+            reached = env.goal_reached(next_state.obs, next_state.goal)
+            return (next_state, g_carry), (state.obs, action, goal, reached)
+
+        h = env.horizon
+        xs = (jnp.arange(h, dtype=jnp.int32), jax.random.split(key_steps, h))
+        (last, goal_carry), (obs, actions, goals, reached) = jax.lax.scan(
+            _step, (env_state, goal_carry), xs)
+        obs = jnp.concatenate([obs, last.obs[None]], axis=0)
+        time_major_to_env = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731
+        return Rollout(obs=time_major_to_env(obs), actions=time_major_to_env(actions),
+                       goals=time_major_to_env(goals), task_goal=env_state.goal,
+                       reached=time_major_to_env(reached), goal_carry=goal_carry)
+
+    def episode_metrics(self, ro: Rollout, prefix: str = "") -> dict:
+        """success (at o_H), success_any (some o_t, t >= 1), final_distance (x-y at o_H)."""
+        dist = jnp.linalg.norm(self.env.xy(ro.obs[:, -1]) - self.env.xy(ro.task_goal), axis=-1)
+        return {prefix + "success": jnp.mean(ro.reached[:, -1].astype(jnp.float32)),
+                prefix + "success_any": jnp.mean(jnp.any(ro.reached, 1).astype(jnp.float32)),
+                prefix + "final_distance": jnp.mean(dist)}
+
+    def update_steps(self, agent_state: AgentState, buffer_state: BufferState, key, hparams: dict,
+                     n_updates: int, batch_size: int):
+        """`n_updates` (static) agent updates in a `lax.scan`, each on two fresh HER batches.
+
+        Returns (agent_state, metrics averaged over the steps; actor-only metrics over the
+        actor steps only).
+        """
+        for name, value in (("n_updates", n_updates), ("batch_size", batch_size)):
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        missing = sorted({"her_ratio", "graph_her_ratio"} - set(hparams))
+        if missing:
+            raise ValueError(f"hparams lack {missing} (see default_baseline_hparams)")
+        reward_fn = self.env.reward
+
+        def _step(state, step_key):
+            k_batch, k_graph, k_update = jax.random.split(step_key, 3)
+            batch = self.buffer.sample_her(buffer_state, k_batch, batch_size,
+                                           hparams["her_ratio"], reward_fn, self.future_cap)
+            graph_batch = self.buffer.sample_her(buffer_state, k_graph, batch_size,
+                                                 hparams["graph_her_ratio"], reward_fn,
+                                                 self.future_cap)
+            return self.agent.update(state, batch, graph_batch, k_update, hparams)
+
+        agent_state, per_step = jax.lax.scan(_step, agent_state, jax.random.split(key, n_updates))
+        n_actor = jnp.maximum(jnp.sum(per_step["actor_updated"]), 1.0)
+        metrics = {name: (jnp.sum(v) / n_actor if name in _ACTOR_METRICS else jnp.mean(v))
+                   for name, v in per_step.items()}
+        return agent_state, metrics
+
+    def iteration(self, state: BaselineState, hparams: dict):
+        """Roll out, store, update: one pure step of the loop; returns (state, metrics)."""
+        key, k_roll, k_update = jax.random.split(state.key, 3)
+        random_phase = state.iteration < self.random_iterations
+        ro = self.rollout(state.agent, k_roll, hparams, random_actions=random_phase)
+        buffer_state = self.buffer.add(state.buffer, ro.obs, ro.actions, ro.goals)
+        agent_state, update_metrics = self.update_steps(
+            state.agent, buffer_state, k_update, hparams, self.updates_per_iter, self.batch_size)
+        env_steps = state.env_steps + self.num_envs * self.env.horizon
+        metrics = {**self.episode_metrics(ro), **update_metrics,
+                   "random_phase": random_phase.astype(jnp.float32), "env_steps": env_steps}
+        return state.replace(agent=agent_state, buffer=buffer_state, key=key,
+                             iteration=state.iteration + 1, env_steps=env_steps), metrics
+
+    def run(self, state: BaselineState, hparams: dict, n_iterations: int):
+        """`n_iterations` (static) iterations in one `lax.scan`; metrics stacked per iteration."""
+        return jax.lax.scan(lambda s, _: self.iteration(s, hparams), state, None,
+                            length=n_iterations)
+
+    def evaluate(self, agent_state: AgentState, key, hparams: dict) -> dict:
+        """num_envs episodes of the deterministic policy on final goals: eval_* metrics."""
+        ro = self.rollout(agent_state, key, hparams, random_actions=False, explore=False)
+        return self.episode_metrics(ro, prefix="eval_")
+
+
+def make_baseline(env, agent: Agent, buffer: Buffer, num_envs: int, updates_per_iter: int,
+                  batch_size: int, random_iterations: int = 20,
+                  future_cap: int = DEFAULT_FUTURE_CAP) -> Baseline:
+    """Bind env, agent and buffer into the baseline loop; validates sizes on the host.
+
+    Raises ValueError naming the field when a count is not a positive int (random_iterations
+    may be 0) or when buffer and env/agent disagree on horizon or sizes.
+    """
+    for name, value in (("num_envs", num_envs), ("updates_per_iter", updates_per_iter),
+                        ("batch_size", batch_size), ("future_cap", future_cap)):
+        if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+            raise ValueError(f"{name} must be a positive int, got {value!r}")
+    if not isinstance(random_iterations, int) or random_iterations < 0:
+        raise ValueError(f"random_iterations must be an int >= 0, got {random_iterations!r}")
+    checks = (("buffer.horizon", buffer.horizon, "env.horizon", env.horizon),
+              ("buffer.obs_size", buffer.obs_size, "env.observation_size", env.observation_size),
+              ("buffer.action_size", buffer.action_size, "env.action_size", env.action_size),
+              ("agent.obs_size", agent.obs_size, "env.observation_size", env.observation_size),
+              ("agent.action_size", agent.action_size, "env.action_size", env.action_size))
+    for name_a, a, name_b, b in checks:
+        if a != b:
+            raise ValueError(f"{name_a}={a} does not match {name_b}={b}")
+    if num_envs > buffer.n_episodes:
+        raise ValueError(f"num_envs={num_envs} exceeds buffer.n_episodes={buffer.n_episodes}")
+    return Baseline(env=env, agent=agent, buffer=buffer, num_envs=num_envs,
+                    updates_per_iter=updates_per_iter, batch_size=batch_size,
+                    random_iterations=random_iterations, future_cap=future_cap)
+
+
+__all__ = ["Baseline", "BaselineState", "Rollout", "default_baseline_hparams", "make_baseline"]

@@ -1,0 +1,172 @@
+"""Episode replay buffer in device memory with HER "future" relabelling (SPEC section 2, "HER").
+
+The buffer stores whole episodes as `[episode, time]` blocks: a ring of `n_episodes = capacity //
+horizon` fixed-length episodes, each with its observations `o_0..o_H`, actions `a_0..a_{H-1}` and
+the goal `g_t` the agent was conditioned on at each step (with waypoints it changes within an
+episode). All functions are pure over a `BufferState` pytree, so they jit, scan and `vmap` over
+seeds (a leading seed axis on the state) with no change.
+
+HER "future" (Andrychowicz et al. 2017, with the paper's 150-step cap, Appendix D table): for a
+transition sampled at time t of episode e, with probability `her_ratio` the goal becomes the
+achieved observation `o[e, t + 1 + floor(U * min(H - t, future_cap))]`, U ~ U[0, 1): always
+strictly in the future, at most `min(H, t + future_cap)`, so it never reads past o_H. The reward is
+recomputed for every sample with the env's own test, `reward_fn(o_{t+1}, g)` (0 reached, -1
+otherwise); there is no termination on success (the agents bootstrap always).
+
+Why not flashbax (0.1.3, on PyPI): its trajectory buffer appends along one time axis with no
+episode boundaries and samples fixed-length sequences, so a future lookup of up to 150 steps would
+mean sampling 151-step windows per transition (about 150x the memory traffic of the two gathers
+used here), or bypassing its `sample` to index `state.experience` ourselves, at which point it only
+contributes a ring index. Its item buffer returns whole episodes per sample, the same cost. It is
+also not in the project's pinned stack. The ring logic here is a few lines; `chex` checks the shape
+and dtype contracts at trace time as flashbax does.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import chex
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+DEFAULT_CAPACITY = 2_500_000  # transitions (paper, Appendix D table)
+DEFAULT_FUTURE_CAP = 150  # HER future steps (paper, Appendix D table)
+
+
+@struct.dataclass
+class BufferState:
+    obs: jax.Array  # (n_episodes, H + 1, obs_size), o_0..o_H, in obs_dtype
+    actions: jax.Array  # (n_episodes, H, action_size) float32
+    goals: jax.Array  # (n_episodes, H, obs_size) goal conditioned on at step t, in obs_dtype
+    insert_pos: jax.Array  # () int32, next episode slot to write
+    size: jax.Array  # () int32, number of filled episode slots
+
+
+@struct.dataclass
+class Batch:
+    obs: jax.Array  # (B, obs_size) o_t
+    action: jax.Array  # (B, action_size) a_t
+    next_obs: jax.Array  # (B, obs_size) o_{t+1}
+    goal: jax.Array  # (B, obs_size) stored or relabelled goal
+    reward: jax.Array  # (B,) float32, reward_fn(o_{t+1}, goal)
+
+
+def _check_positive(name: str, value) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+
+
+@struct.dataclass
+class Buffer:
+    """Static description of a buffer; its methods are the pure buffer functions."""
+
+    n_episodes: int = struct.field(pytree_node=False)
+    horizon: int = struct.field(pytree_node=False)
+    obs_size: int = struct.field(pytree_node=False)
+    action_size: int = struct.field(pytree_node=False)
+    obs_dtype: jnp.dtype = struct.field(pytree_node=False)
+
+    @property
+    def capacity(self) -> int:
+        """Capacity in transitions actually held (n_episodes * horizon)."""
+        return self.n_episodes * self.horizon
+
+    def init(self) -> BufferState:
+        """An empty buffer, all zeros."""
+        n, h = self.n_episodes, self.horizon
+        return BufferState(
+            obs=jnp.zeros((n, h + 1, self.obs_size), self.obs_dtype),
+            actions=jnp.zeros((n, h, self.action_size), jnp.float32),
+            goals=jnp.zeros((n, h, self.obs_size), self.obs_dtype),
+            insert_pos=jnp.zeros((), jnp.int32),
+            size=jnp.zeros((), jnp.int32),
+        )
+
+    def add(self, state: BufferState, obs, actions, goals) -> BufferState:
+        """Write a batch of E whole episodes at the ring position, overwriting the oldest.
+
+        obs (E, H+1, obs_size), actions (E, H, action_size), goals (E, H, obs_size).
+        """
+        h = self.horizon
+        if obs.ndim != 3:
+            raise ValueError(f"obs must be (E, H+1, obs_size), got shape {obs.shape}")
+        n_new = obs.shape[0]
+        chex.assert_shape(obs, (n_new, h + 1, self.obs_size))
+        chex.assert_shape(actions, (n_new, h, self.action_size))
+        chex.assert_shape(goals, (n_new, h, self.obs_size))
+        if n_new > self.n_episodes:
+            raise ValueError(
+                f"cannot add {n_new} episodes at once to a buffer of n_episodes={self.n_episodes}"
+            )
+        slots = (state.insert_pos + jnp.arange(n_new, dtype=jnp.int32)) % self.n_episodes
+        return state.replace(
+            obs=state.obs.at[slots].set(obs.astype(self.obs_dtype)),
+            actions=state.actions.at[slots].set(actions.astype(jnp.float32)),
+            goals=state.goals.at[slots].set(goals.astype(self.obs_dtype)),
+            insert_pos=(state.insert_pos + n_new) % self.n_episodes,
+            size=jnp.minimum(state.size + n_new, self.n_episodes),
+        )
+
+    def sample_her(
+        self,
+        state: BufferState,
+        key: jax.Array,
+        batch_size: int,
+        her_ratio,
+        reward_fn: Callable,
+        future_cap: int = DEFAULT_FUTURE_CAP,
+    ) -> Batch:
+        """Sample `batch_size` transitions uniformly over the filled ones, HER-relabelled.
+
+        Episodes all have length H, so uniform over transitions = uniform episode in [0, size)
+        times uniform t in [0, H). `her_ratio` may be a traced scalar. The buffer must hold at
+        least one episode (sampling an empty buffer returns the zeros of slot 0).
+        """
+        return self.sample_her_with_indices(
+            state, key, batch_size, her_ratio, reward_fn, future_cap)[0]
+
+    def sample_her_with_indices(self, state, key, batch_size, her_ratio, reward_fn,
+                                future_cap: int = DEFAULT_FUTURE_CAP):
+        """`sample_her`, also returning the draws: (batch, episode, t, future_t, relabelled)."""
+        _check_positive("batch_size", batch_size)
+        _check_positive("future_cap", future_cap)
+        h = self.horizon
+        key_ep, key_t, key_her, key_future = jax.random.split(key, 4)
+        ep = jax.random.randint(key_ep, (batch_size,), 0, jnp.maximum(state.size, 1))
+        t = jax.random.randint(key_t, (batch_size,), 0, h)
+        # Future index t + 1 + floor(U * min(H - t, cap)), in [t + 1, min(H, t + cap)]; the
+        # minimum guards against U rounding up to 1 in float32.
+        span = jnp.minimum(h - t, future_cap)
+        u = jax.random.uniform(key_future, (batch_size,))
+        future_t = t + 1 + jnp.minimum(jnp.floor(u * span).astype(jnp.int32), span - 1)
+        relabel = jax.random.uniform(key_her, (batch_size,)) < her_ratio
+
+        next_obs = state.obs[ep, t + 1]
+        goal = jnp.where(relabel[:, None], state.obs[ep, future_t], state.goals[ep, t])
+        reward = jnp.asarray(reward_fn(next_obs, goal), jnp.float32)
+        chex.assert_shape(reward, (batch_size,))
+        batch = Batch(obs=state.obs[ep, t], action=state.actions[ep, t], next_obs=next_obs,
+                      goal=goal, reward=reward)
+        return batch, ep, t, future_t, relabel
+
+
+def make_buffer(
+    capacity: int = DEFAULT_CAPACITY,
+    horizon: int = 150,
+    obs_size: int = 6,
+    action_size: int = 2,
+    obs_dtype=jnp.float32,
+) -> Buffer:
+    """Build a buffer of `capacity // horizon` episodes of `horizon` steps.
+
+    Raises ValueError when a size is not a positive int or capacity < horizon.
+    """
+    for name, value in (("capacity", capacity), ("horizon", horizon), ("obs_size", obs_size),
+                        ("action_size", action_size)):
+        _check_positive(name, value)
+    if capacity < horizon:
+        raise ValueError(f"capacity={capacity} must hold at least one episode of horizon={horizon}")
+    return Buffer(n_episodes=capacity // horizon, horizon=horizon, obs_size=obs_size,
+                  action_size=action_size, obs_dtype=jnp.dtype(obs_dtype))

@@ -1,0 +1,111 @@
+"""Flax modules for the goal-conditioned agents (SPEC section 2, "Agent").
+
+Every network takes the observation and the goal (itself a full observation, never an x-y goal
+space) and works on any number of leading batch dimensions: `nn.Dense` acts on the last axis only.
+
+- `MLP`: ReLU hidden layers, linear output.
+- `DeterministicActor`: TD3's policy, `a = low + (tanh(f(o, g)) + 1) / 2 * (high - low)`.
+- `TwinCritic`: two independent Q heads on `concat(o, g, a)` (TD3's clipped double Q, Fujimoto et
+  al. 2018), run as one `nn.vmap` ensemble so both heads are a single batched matmul per layer.
+- `TanhGaussianActor`: SAC's policy (Haarnoja et al. 2018), a diagonal Gaussian pushed through
+  tanh, as a `distrax.Transformed` distribution in the *normalised* action space [-1, 1]^d (so its
+  log-probabilities, and hence SAC's target entropy -d, do not depend on the env's action scale);
+  the agent maps samples to [low, high] with `unnormalise_action`.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import distrax
+import flax.linen as nn
+import jax.numpy as jnp
+
+# Log-std range of SAC's Gaussian before the tanh (the usual SAC bounds).
+LOG_STD_MIN = -5.0
+LOG_STD_MAX = 2.0
+
+
+def normalise_action(action, low, high):
+    """Map an action from [low, high] to [-1, 1] (per dimension)."""
+    centre, half = (high + low) / 2.0, (high - low) / 2.0
+    return (action - centre) / half
+
+
+def unnormalise_action(unit_action, low, high):
+    """Map an action from [-1, 1] to [low, high] (per dimension)."""
+    centre, half = (high + low) / 2.0, (high - low) / 2.0
+    return centre + half * unit_action
+
+
+class MLP(nn.Module):
+    """ReLU multilayer perceptron: `hidden` sizes, then a linear layer of `out_size` units."""
+
+    hidden: Sequence[int]
+    out_size: int
+
+    @nn.compact
+    def __call__(self, x):
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        return nn.Dense(self.out_size)(x)
+
+
+class DeterministicActor(nn.Module):
+    """TD3 policy pi(o, g): tanh output scaled to [action_low, action_high]."""
+
+    hidden: Sequence[int]
+    action_low: Sequence[float]
+    action_high: Sequence[float]
+
+    @nn.compact
+    def __call__(self, obs, goal):
+        low = jnp.asarray(self.action_low, jnp.float32)
+        high = jnp.asarray(self.action_high, jnp.float32)
+        x = jnp.concatenate([obs, goal], axis=-1)
+        unit = jnp.tanh(MLP(self.hidden, low.shape[0])(x))
+        return unnormalise_action(unit, low, high)
+
+
+class TwinCritic(nn.Module):
+    """Two Q heads Q_1, Q_2 on concat(o, g, a); returns an array of shape (2, *batch)."""
+
+    hidden: Sequence[int] = (256, 256, 256)
+
+    @nn.compact
+    def __call__(self, obs, goal, action):
+        x = jnp.concatenate([obs, goal, action], axis=-1)
+        heads = nn.vmap(
+            MLP,
+            variable_axes={"params": 0},
+            split_rngs={"params": True},
+            in_axes=None,
+            out_axes=0,
+            axis_size=2,
+        )(self.hidden, 1)
+        return heads(x)[..., 0]
+
+
+class TanhGaussianActor(nn.Module):
+    """SAC policy: `distrax.Transformed(N(mu, diag(sigma^2)), Block(Tanh))` on [-1, 1]^d.
+
+    `mu` and `log sigma` come from one MLP head; `log sigma` is squashed into
+    [LOG_STD_MIN, LOG_STD_MAX] with a tanh (smooth bounds, as in many SAC implementations).
+    """
+
+    hidden: Sequence[int]
+    action_size: int
+
+    @nn.compact
+    def __call__(self, obs, goal) -> distrax.Distribution:
+        x = jnp.concatenate([obs, goal], axis=-1)
+        out = MLP(self.hidden, 2 * self.action_size)(x)
+        mean, raw_log_std = jnp.split(out, 2, axis=-1)
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw_log_std) + 1.0)
+        base = distrax.MultivariateNormalDiag(mean, jnp.exp(log_std))
+        return distrax.Transformed(base, distrax.Block(distrax.Tanh(), ndims=1))
+
+    @staticmethod
+    def mode(dist: distrax.Transformed):
+        """Deterministic action tanh(mu) of a distribution built by this module."""
+        return jnp.tanh(dist.distribution.loc)

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from flax import struct
 
 EDGE_RATIO = 1.2  # edge i -> j also when d(i -> j) < 1.2 * min_k d(i -> k) (DHRL's rule)
+DENSE_FPS_MAX = 512  # up to this many candidates, sparsify on the full (M, M) distance matrix
 
 
 @struct.dataclass
@@ -88,8 +89,11 @@ def _fps_loop(row_fn, mask, n_select, exclude_fn=None, min_separation=0.0):
         new = jnp.where(gone, -jnp.inf, new)
         return jnp.where(ok, new, dist_list), (jnp.where(ok, far, 0), ok)
 
-    _, (idx, sel) = jax.lax.scan(body, dist_list, None, length=n_select)
-    return idx, sel
+    rounds = min(n_select, m)  # at most m picks: skip rounds that could only be empty
+    _, (idx, sel) = jax.lax.scan(body, dist_list, None, length=rounds)
+    pad = n_select - rounds
+    return (jnp.concatenate([idx, jnp.zeros((pad,), jnp.int32)]),
+            jnp.concatenate([sel, jnp.zeros((pad,), bool)]))
 
 
 def farthest_point_sample(dist: jax.Array, mask: jax.Array, n_select: int,
@@ -129,7 +133,8 @@ def build_graph(candidates: jax.Array, cand_mask: jax.Array, pairwise_dist_fn: C
     """Rebuild the landmark graph (Alg. 1 line 21; Sec. 4.2).
 
     1. Farthest-point sparsification (Alg. 2) of the masked candidates to <= ``max_nodes``;
-       distance rows are computed on demand (``max_nodes * M`` critic calls, not ``M * M``).
+       up to ``DENSE_FPS_MAX`` candidates on the full (M, M) matrix, beyond that with rows
+       computed on demand (``max_nodes * M`` critic calls, not ``M * M``).
        Candidates sharing a VQ code (``cand_codes``) are the same decoded landmark: selecting
        one removes the others.
     2. Pairwise d(i -> j) among the nodes; edge i -> j (i != j, both valid) when
@@ -146,7 +151,11 @@ def build_graph(candidates: jax.Array, cand_mask: jax.Array, pairwise_dist_fn: C
     codes = (jnp.arange(m, dtype=jnp.int32) if cand_codes is None
              else cand_codes.astype(jnp.int32))
     exclude = None if cand_codes is None else (lambda i: codes == codes[i])
-    row_fn = lambda i: pairwise_dist_fn(candidates[i][None, :], candidates)[0]
+    if m <= DENSE_FPS_MAX:  # one batched (M, M) call beats M sequential row calls
+        dense = pairwise_dist_fn(candidates, candidates)
+        row_fn = lambda i: dense[i]
+    else:
+        row_fn = lambda i: pairwise_dist_fn(candidates[i][None, :], candidates)[0]
     idx, node_mask = _fps_loop(row_fn, cand_mask, max_nodes, exclude, min_separation)
     nodes = jnp.where(node_mask[:, None], candidates[idx], 0.0).astype(jnp.float32)
     node_code = jnp.where(node_mask, codes[idx], -1)

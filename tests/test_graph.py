@@ -122,7 +122,7 @@ def test_build_graph_edges_masks_and_geodesics():
     np.testing.assert_allclose(np.asarray(g.geodesic)[np.ix_(nm, nm)], ref, rtol=1e-5)
 
 
-def test_build_graph_sparsifies_and_dedups_codes():
+def test_build_graph_sparsifies_and_dedups_codes(monkeypatch):
     # 40 candidates on 8 codes (5 copies each); like a learned critic, d(x -> x) = 0.5 > 0,
     # so only the code identity can tell the copies apart
     rng = np.random.default_rng(4)
@@ -138,6 +138,12 @@ def test_build_graph_sparsifies_and_dedups_codes():
     g = build_jit(jnp.asarray(cands, jnp.float32), jnp.ones(40, bool), 3.0, 10)
     d = np.linalg.norm(cands[:, None, :2] - cands[None, :, :2], axis=-1)
     assert list(np.asarray(g.node_code)) == fps_reference(d, np.ones(40, bool), 10)
+    # many candidates: rows on demand instead of the dense matrix, same selection and graph
+    monkeypatch.setattr(G, "DENSE_FPS_MAX", 8)
+    g_rows = jax.jit(build, static_argnums=3)(jnp.asarray(cands, jnp.float32), jnp.ones(40, bool),
+                                              3.0, 10)
+    np.testing.assert_array_equal(g_rows.node_code, g.node_code)
+    np.testing.assert_allclose(g_rows.geodesic, g.geodesic, rtol=1e-6)
 
 
 # hand-made chain: nodes at x = 0, 2, 4, 6, 8; neighbours linked (cutoff 2.5)

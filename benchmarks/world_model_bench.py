@@ -93,7 +93,7 @@ def main() -> None:
     q = args.quick
     seeds = args.seeds or ([1, 2] if q else [1, 4, 16])
     nodes, codes = (64, 32) if q else (300, 128)
-    n_replay, n_kde = (256, 1000) if q else (2000, 10000)
+    n_replay, n_kde = (600, 1000) if q else (2000, 10000)  # > graph.DENSE_FPS_MAX: rows
     envs = args.envs or (8 if q else 256)
     obs = args.obs_size
     for name, v in (("obs-size", obs), ("repeats", args.repeats), ("envs", envs)):

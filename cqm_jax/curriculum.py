@@ -68,8 +68,8 @@ def sample_curriculum_goal(key: jax.Array, landmarks: jax.Array, node_mask: jax.
     reach = node_mask & jnp.isfinite(dist_from_start)
     k_top, k_all = jax.random.split(key)
     top_score, top_idx = jax.lax.top_k(jnp.where(reach, dist_from_start, -jnp.inf), top_k)
-    weighted = jnp.where(jnp.isfinite(top_score), eta[top_idx] * jax.random.uniform(k_top, (top_k,)),
-                         -jnp.inf)
+    u = jax.random.uniform(k_top, (top_k,))
+    weighted = jnp.where(jnp.isfinite(top_score), eta[top_idx] * u, -jnp.inf)
     pick_top = top_idx[jnp.argmax(weighted)]
     weighted_all = jnp.where(node_mask, eta * jax.random.uniform(k_all, (n,)), -jnp.inf)
     pick = jnp.where(jnp.any(reach), pick_top, jnp.argmax(weighted_all))

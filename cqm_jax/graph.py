@@ -9,10 +9,12 @@ Two distance callables come from the agent (its graph critic):
 - ``dist_fn(a (..., obs), b (..., obs)) -> (...)``, elementwise over equal leading shapes
   (this module broadcasts its arguments explicitly before calling it).
 NaN distances are treated as "no edge" (inf); negative ones are clamped to 0.
+``obs`` may be a trailing image shape (the vision envs' stored observations): nodes and
+waypoints keep the candidates' shape and dtype.
 """
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -24,7 +26,7 @@ DENSE_FPS_MAX = 512  # up to this many candidates, sparsify on the full (M, M) d
 
 @struct.dataclass
 class GraphState:
-    nodes: jax.Array  # (N, obs) landmark observations
+    nodes: jax.Array  # (N, *obs_shape) landmark observations (images keep their shape/dtype)
     node_mask: jax.Array  # (N,) bool
     node_code: jax.Array  # (N,) int32 VQ code of each node, -1 for empty slots
     edge_dist: jax.Array  # (N, N) d(i -> j) on edges, inf elsewhere (diagonal inf)
@@ -115,11 +117,17 @@ def farthest_point_sample(dist: jax.Array, mask: jax.Array, n_select: int,
     return _fps_loop(lambda i: dist[i], mask.astype(bool), n_select, None, min_separation)
 
 
-def empty_graph(max_nodes: int, obs_size: int) -> GraphState:
+def _rows(mask, x):
+    """Broadcast a (N,) mask against (N, ...) rows."""
+    return mask.reshape(mask.shape + (1,) * (x.ndim - 1))
+
+
+def empty_graph(max_nodes: int, obs_shape: int | tuple[int, ...], dtype=jnp.float32) -> GraphState:
     """A graph with no nodes (before the first rebuild)."""
     n = max_nodes
+    obs_shape = (obs_shape,) if isinstance(obs_shape, int) else tuple(obs_shape)
     return GraphState(
-        nodes=jnp.zeros((n, obs_size), jnp.float32), node_mask=jnp.zeros((n,), bool),
+        nodes=jnp.zeros((n,) + obs_shape, dtype), node_mask=jnp.zeros((n,), bool),
         node_code=-jnp.ones((n,), jnp.int32), edge_dist=jnp.full((n, n), jnp.inf),
         row_min=jnp.full((n,), jnp.inf), geodesic=jnp.where(jnp.eye(n, dtype=bool), 0.0, jnp.inf),
         next_hop=jnp.where(jnp.eye(n, dtype=bool), jnp.arange(n, dtype=jnp.int32)[None], -1),
@@ -142,7 +150,9 @@ def build_graph(candidates: jax.Array, cand_mask: jax.Array, pairwise_dist_fn: C
     3. Floyd-Warshall geodesics (Eq. 4) and next hops.
     ``cutoff`` may be traced (sweeps); ``max_nodes`` is static.
     """
-    m, obs = candidates.shape
+    if candidates.ndim < 2:
+        raise ValueError(f"candidates must be (M, *obs_shape), got shape {candidates.shape}")
+    m = candidates.shape[0]
     if cand_mask.shape != (m,):
         raise ValueError(f"cand_mask must have shape ({m},), got {cand_mask.shape}")
     if max_nodes < 1:
@@ -155,9 +165,9 @@ def build_graph(candidates: jax.Array, cand_mask: jax.Array, pairwise_dist_fn: C
         dense = pairwise_dist_fn(candidates, candidates)
         row_fn = lambda i: dense[i]
     else:
-        row_fn = lambda i: pairwise_dist_fn(candidates[i][None, :], candidates)[0]
+        row_fn = lambda i: pairwise_dist_fn(candidates[i][None], candidates)[0]
     idx, node_mask = _fps_loop(row_fn, cand_mask, max_nodes, exclude, min_separation)
-    nodes = jnp.where(node_mask[:, None], candidates[idx], 0.0).astype(jnp.float32)
+    nodes = jnp.where(_rows(node_mask, candidates), candidates[idx], 0).astype(candidates.dtype)
     node_code = jnp.where(node_mask, codes[idx], -1)
 
     cutoff = jnp.asarray(cutoff, jnp.float32)
@@ -215,7 +225,7 @@ def plan_path(graph: GraphState, start_obs: jax.Array, goal_obs: jax.Array, dist
     if w < 1:
         raise ValueError(f"max_waypoints must be >= 1, got {w}")
     nodes = graph.nodes
-    goal_obs = goal_obs.astype(jnp.float32)
+    goal_obs = goal_obs.astype(nodes.dtype)
     dsg = _clean(dist_fn(start_obs, goal_obs))
     dg = _clean(dist_fn(nodes, jnp.broadcast_to(goal_obs, nodes.shape)))
     dg = jnp.where(graph.node_mask, dg, jnp.inf)
@@ -259,7 +269,7 @@ def plan_path(graph: GraphState, start_obs: jax.Array, goal_obs: jax.Array, dist
 
     slot = jnp.arange(w)
     is_node = slot < n_path
-    waypoints = jnp.where(is_node[:, None], nodes[pad_path], goal_obs[None, :])
+    waypoints = jnp.where(_rows(is_node, nodes), nodes[pad_path], goal_obs[None])
     budgets = jnp.where(is_node, hop_len, jnp.where(slot == n_path, goal_budget, 0.0))
     return Plan(waypoints=waypoints, budgets=budgets, count=n_path + 1,
                 reachable=reachable, geodesic_length=length)

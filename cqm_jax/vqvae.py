@@ -19,7 +19,8 @@ Input normalisation (ours; the paper does not say):
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -214,9 +215,9 @@ class VQVAE:
         metrics = {"loss": loss, "recon": recon, "commit": commit,
                    "perplexity": jnp.exp(-jnp.sum(probs * jnp.log(probs + 1e-10))),
                    "active_codes": jnp.sum(counts > 0)}
-        new = state.replace(params=params, opt_state=opt_state, codebook=ema_sum / smoothed[:, None],
-                            ema_count=ema_count, ema_sum=ema_sum, usage=state.usage + counts,
-                            step=state.step + 1)
+        new = state.replace(params=params, opt_state=opt_state,
+                            codebook=ema_sum / smoothed[:, None], ema_count=ema_count,
+                            ema_sum=ema_sum, usage=state.usage + counts, step=state.step + 1)
         return new, metrics
 
     def resample_dead_codes(self, state: VQState, recent_obs: jax.Array, key: jax.Array,
@@ -268,7 +269,8 @@ def make_vqvae(obs_size: int, num_codes: int = 128, code_dim: int = 64,
         obs_shape = (int(obs_size),)
         enc, dec = MLP(tuple(hidden), code_dim), MLP(tuple(reversed(tuple(hidden))), obs_size)
     elif encoder == "conv":
-        if image_shape is None or len(image_shape) != 3 or image_shape[0] % 16 or image_shape[1] % 16:
+        if (image_shape is None or len(image_shape) != 3 or image_shape[0] % 16
+                or image_shape[1] % 16):
             raise ValueError(f"image_shape must be (H, W, C) with H, W multiples of 16, "
                              f"got {image_shape}")
         if int(np.prod(image_shape)) != obs_size:

@@ -7,7 +7,7 @@ moves past the last entry (the goal). At most one advance per step. Pure; vmap o
 """
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp

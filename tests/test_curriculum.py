@@ -54,7 +54,8 @@ def test_top_k_by_geodesic_excludes_unreachable_and_masked():
     assert abs(np.mean(idx == 3) - p_first_wins(2.0, 1.0)) < 0.03
     # nothing reachable: all valid nodes compete by eta; no valid node: idx -1
     _, idx = _pick(keys[:2000], landmarks, mask, jnp.full(6, jnp.inf), eta, 2)
-    assert set(np.unique(np.asarray(idx))) <= {0, 1, 2, 3, 5} and np.mean(np.asarray(idx) == 2) > 0.2
+    idx = np.asarray(idx)
+    assert set(np.unique(idx)) <= {0, 1, 2, 3, 5} and np.mean(idx == 2) > 0.2
     _, idx = _pick(keys[:8], landmarks, jnp.zeros(6, bool), geo, eta, 2)
     assert np.all(np.asarray(idx) == -1)
     with pytest.raises(ValueError, match="top_k"):

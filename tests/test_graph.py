@@ -221,6 +221,26 @@ def test_geodesic_from_start_and_no_graph_ablation():
     assert np.all(np.isinf(geo[~nm])) and np.all(np.isinf(direct[~nm]))  # x=10 cut off
 
 
+def test_image_shaped_landmarks_keep_shape_and_dtype():
+    def img_dist(a, b):  # brightness of pixel (0, 0) as a 1-d position
+        return jnp.abs(a[..., 0, 0, 0].astype(jnp.float32) - b[..., 0, 0, 0].astype(jnp.float32))
+
+    shade = jnp.array([0, 10, 20, 30], jnp.uint8)
+    imgs = jnp.broadcast_to(shade[:, None, None, None], (4, 4, 4, 3))
+
+    @jax.jit
+    def run(imgs, start, goal):
+        pair = lambda a, b: img_dist(a[:, None], b[None, :])
+        g = G.build_graph(imgs, jnp.ones(4, bool), pair, 6, 12.0)
+        return g, G.plan_path(g, start, goal, img_dist, 4)
+
+    g, p = run(imgs, imgs[0], imgs[3])
+    assert g.nodes.shape == (6, 4, 4, 3) and g.nodes.dtype == jnp.uint8
+    assert p.waypoints.shape == (4, 4, 4, 3) and p.waypoints.dtype == jnp.uint8
+    assert int(p.count) == 4  # start(0) -> 0 -> 10 -> 20 -> goal(30)
+    np.testing.assert_array_equal(np.asarray(p.waypoints)[:, 0, 0, 0], [0, 10, 20, 30])
+
+
 def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="dist"):
         G.floyd_warshall(jnp.zeros((3, 4)))

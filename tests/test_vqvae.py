@@ -101,7 +101,8 @@ def test_conv_variant_shapes_and_step():
     @jax.jit
     def run(key, imgs):
         state, m = vq.update(vq.init(key), imgs, 1e-3)
-        return state, m, vq.decode_codes(state), vq.quantize(state, imgs), vq.reconstruct(state, imgs)
+        return (state, m, vq.decode_codes(state), vq.quantize(state, imgs),
+                vq.reconstruct(state, imgs))
 
     imgs = jax.random.randint(jax.random.PRNGKey(1), (2, 64, 64, 3), 0, 256).astype(jnp.uint8)
     state, m, landmarks, (codes, z_q), rec = run(jax.random.PRNGKey(0), imgs)

@@ -1,5 +1,6 @@
 """Landmark graph: Floyd-Warshall vs scipy, farthest-point vs a numpy reference, edge rule,
 masks, and plan_path on hand-made graphs (incl. the unreachable-goal fallback)."""
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -219,6 +220,20 @@ def test_geodesic_from_start_and_no_graph_ablation():
     np.testing.assert_allclose(geo[nm][order], [0.5, 2.5, 4.5, np.inf], rtol=1e-5)
     np.testing.assert_allclose(direct[nm][order], [0.5, 2.5, 4.5, 10.5], rtol=1e-5)
     assert np.all(np.isinf(geo[~nm])) and np.all(np.isinf(direct[~nm]))  # x=10 cut off
+
+
+def test_cutoff_is_traced_and_vmaps_over_a_sweep():
+    cands = jnp.asarray(CHAIN)
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def sweep(cutoffs):
+        return jax.vmap(lambda c: G.build_graph(cands, jnp.ones(5, bool), pairwise, 5, c))(cutoffs)
+
+    g1 = sweep(jnp.array([2.5, 4.5]))
+    g2 = sweep(jnp.array([6.5, 8.5]))  # new values, no retrace
+    n_edges = [int(np.isfinite(np.asarray(g.edge_dist[i])).sum()) for g in (g1, g2) for i in (0, 1)]
+    assert n_edges == [8, 14, 18, 20]  # |x_i - x_j| in {2, 4, 6, 8}: 8, 6, 4, 2 ordered pairs
 
 
 def test_image_shaped_landmarks_keep_shape_and_dtype():

@@ -4,7 +4,7 @@ Each env step:
   1. ``theta += a1`` (wrapped to [-pi, pi]), ``x += cos(theta) a0``, ``y += sin(theta) a0``
      (or, in ``action_mode="global_xy"``, ``x += dx``, ``y += dy``), velocities clipped to +-10;
   2. that state is set and one MJX physics step integrates it (RK4, timestep 0.02): this moves
-     the agent by the small velocities left by reset noise and floor friction;
+     the agent by the small velocities left by reset noise, which floor friction damps;
   3. the wall rule acts on the x-y move from the old position (:func:`wall_rule`).
 
 The physics state kept between steps is ``(qpos, qvel)`` only (ours): every step sets the state
@@ -46,12 +46,17 @@ def point_body(sphere_radius: float = 0.5, arrow_scale: float = 1.0) -> str:
 
     The sphere collides with the floor only (contype 1 / conaffinity 1; walls use bit 2). The
     arrow is visual (no contacts, ours: it never touches anything in the authors' model either).
+
+    The sphere carries a contact margin of 0.01 (ours, measured): resting exactly on the floor,
+    its contact distance is 0 up to rounding, so the contact switched on and off with float noise
+    (MuJoCo's C in float64 and MJX in float32 disagreed by 40% on the velocities). With the margin
+    the contact is always active and the two agree to 2e-7 (tests/test_point.py).
     """
     r = sphere_radius
     a = arrow_scale
     return f"""<body name="torso" pos="0 0 0">
       <geom name="pointbody" type="sphere" size="{r}" pos="0 0 {r}" solimp="0.9 0.99 0.001"
-            contype="1" conaffinity="1" rgba="0.9 0.3 0.2 1"/>
+            margin="0.01" contype="1" conaffinity="1" rgba="0.9 0.3 0.2 1"/>
       <geom name="pointarrow" type="box" size="{0.5 * a} {0.1 * a} {0.1 * a}" pos="{0.6 * a} 0 {r}"
             contype="0" conaffinity="0" rgba="0.2 0.2 0.9 1"/>
       <joint name="ballx" type="slide" axis="1 0 0" pos="0 0 0"/>

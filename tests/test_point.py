@@ -1,0 +1,226 @@
+"""Point mazes: a NumPy reference in lockstep, wall safety, maps, goals, jit/vmap smoke."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import envs_mjx
+from envs_mjx import maze as maze_lib
+from envs_mjx.point import PointMazeEnv
+
+POINT_ENVS = ["PointNMaze", "PointSpiralMaze", "Point3WayMaze"]
+
+
+# ----------------------------------------------------------------------------- reference
+def ref_segments(grid, scale=4.0, r=0.4):
+    """Wall-rule segments written out independently of envs_mjx.maze (bordered grids only)."""
+    i0, j0 = next((i, row.index("R")) for i, row in enumerate(grid) if "R" in row)
+    out = []
+    for i, row in enumerate(grid):
+        for j, c in enumerate(row):
+            if c != "B":
+                continue
+            cx, cy = (j - j0) * scale, (i - i0) * scale
+            e = scale / 2 + r
+            if j + 1 < len(row) and row[j + 1] != "B":
+                out.append((cx + e, cy - e, cx + e, cy + e))
+            if j - 1 >= 0 and row[j - 1] != "B":
+                out.append((cx - e, cy - e, cx - e, cy + e))
+            if i + 1 < len(grid) and grid[i + 1][j] != "B":
+                out.append((cx - e, cy + e, cx + e, cy + e))
+            if i - 1 >= 0 and grid[i - 1][j] != "B":
+                out.append((cx - e, cy - e, cx + e, cy - e))
+    return np.array(out, np.float64)
+
+
+def ref_first_crossing(p, q, segs):
+    """(t, k) of the first crossing of the move p -> q, or None; touching counts."""
+    best = None
+    for k, (x1, y1, x2, y2) in enumerate(segs):
+        a, b = np.array([x1, y1]), np.array([x2, y2])
+        m = np.array([[q[0] - p[0], a[0] - b[0]], [q[1] - p[1], a[1] - b[1]]])
+        if abs(np.linalg.det(m)) < 1e-12:
+            continue
+        t, s = np.linalg.solve(m, a - p)
+        if 0 <= t <= 1 and 0 <= s <= 1 and (best is None or t < best[0]):
+            best = (t, k)
+    return best
+
+
+def ref_wall_rule(p, q, segs):
+    hit = ref_first_crossing(p, q, segs)
+    if hit is None:
+        return q
+    t, k = hit
+    c = p + t * (q - p)
+    a, b = segs[k, :2], segs[k, 2:]
+    n = np.array([-(b - a)[1], (b - a)[0]]) / np.linalg.norm(b - a)
+    refl = q - 2 * np.dot(q - a, n) * n
+    land = c + 0.8 * (refl - c)
+    return p if ref_first_crossing(p, land, segs) is not None else land
+
+
+class RefPoint:
+    """The point rule in NumPy; the physics step is MuJoCo's own C ``mj_step`` on the env's XML."""
+
+    def __init__(self, env, grid):
+        self.model = mujoco.MjModel.from_xml_string(env.xml)
+        self.model.opt.iterations = 100  # MuJoCo's default, not the env's 4 (must not matter)
+        self.data = mujoco.MjData(self.model)
+        self.segs = ref_segments(grid)
+
+    def step(self, qpos, qvel, a):
+        a = np.clip(a, [-1, -0.25], [1, 0.25])
+        old = qpos[:2].copy()
+        th = qpos[2] + a[1]
+        th = (th + np.pi) % (2 * np.pi) - np.pi
+        new = np.array([old[0] + np.cos(th) * a[0], old[1] + np.sin(th) * a[0], th])
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = new
+        self.data.qvel[:] = np.clip(qvel, -10, 10)
+        mujoco.mj_step(self.model, self.data)
+        qpos, qvel = self.data.qpos.copy(), self.data.qvel.copy()
+        hit = ref_first_crossing(old, qpos[:2], self.segs) is not None
+        qpos[:2] = ref_wall_rule(old, qpos[:2], self.segs)
+        return qpos, qvel, hit
+
+
+@pytest.fixture(scope="module")
+def nmaze():
+    env = envs_mjx.make("PointNMaze")
+    return env, jax.jit(env.reset), jax.jit(env.step)
+
+
+def test_lockstep_with_numpy_reference(nmaze):
+    env, reset, step = nmaze
+    ref = RefPoint(env, envs_mjx.N_MAZE)
+    rng = np.random.default_rng(0)
+    n_hits = 0
+    for ep in range(4):
+        state = reset(jax.random.key(ep))
+        qpos, qvel = np.asarray(state.qpos, np.float64), np.asarray(state.qvel, np.float64)
+        for t in range(60):
+            # mostly forward at full speed so that walls get hit often
+            a = np.array([rng.uniform(0.3, 1.0) * rng.choice([1, -1], p=[0.8, 0.2]),
+                          rng.uniform(-0.25, 0.25)])
+            qpos, qvel, hit = ref.step(qpos, qvel, a)
+            n_hits += hit
+            state = step(state, jnp.asarray(a, jnp.float32))
+            np.testing.assert_allclose(np.asarray(state.qpos[:2]), qpos[:2], atol=1e-5,
+                                       err_msg=f"episode {ep} step {t}")
+            # keep both on the exact same state so float32 drift cannot accumulate
+            state = state.replace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))
+            qpos, qvel = np.asarray(state.qpos, np.float64), np.asarray(state.qvel, np.float64)
+    assert n_hits >= 10, f"the action sequences hit walls only {n_hits} times"
+
+
+@pytest.mark.parametrize("name", POINT_ENVS)
+def test_random_steps_never_enter_walls(name):
+    env = envs_mjx.make(name)
+    n_envs, n_steps = 100, 100  # 10,000 random steps
+    keys = jax.random.split(jax.random.key(1), n_envs)
+
+    @jax.jit
+    def rollout(keys):
+        states = jax.vmap(env.reset)(keys)
+
+        def body(s, k):
+            a = jax.random.uniform(k, (n_envs, 2), minval=env.action_low, maxval=env.action_high)
+            s = jax.vmap(env.step)(s, a)
+            return s, s.obs
+
+        _, obs = jax.lax.scan(body, states, jax.random.split(jax.random.key(2), n_steps))
+        return obs
+
+    obs = np.asarray(rollout(keys)).reshape(-1, 6)
+    assert np.isfinite(obs).all()
+    assert not env.spec.is_wall_at(obs[:, 0], obs[:, 1]).any()
+    # the agent's centre keeps its collision radius from every wall face
+    boxes = maze_lib.wall_boxes(env.spec)
+    dx = np.maximum(np.abs(obs[:, None, 0] - boxes[None, :, 0]) - boxes[None, :, 2], 0)
+    dy = np.maximum(np.abs(obs[:, None, 1] - boxes[None, :, 1]) - boxes[None, :, 3], 0)
+    assert np.hypot(dx, dy).min() >= 0.4 - 1e-4
+
+
+SPEC_TABLE = {  # name: (size, goals, radius, horizon)
+    "PointNMaze": ((12, 12), [[0, 8]], 0.5, 150),
+    "PointSpiralMaze": ((12, 20), [[8, 16]], 0.5, 250),
+    "Point3WayMaze": ((32, 24), [[24, -8], [24, 0], [24, 8]], 0.5, 200),
+}
+
+
+@pytest.mark.parametrize("name", POINT_ENVS)
+def test_maps_match_spec(name):
+    size, goals, radius, horizon = SPEC_TABLE[name]
+    env = envs_mjx.make(name)
+    assert env.spec.size_xy == size
+    assert sorted(map(tuple, env.final_goals[:, :2].tolist())) == sorted(map(tuple, goals))
+    assert env.spec.cell_center(*env.spec.start_cell) == (0.0, 0.0)
+    assert env.goal_radius == radius and env.horizon == horizon
+    assert env.observation_size == 6 and env.final_goals.shape == (len(goals), 6)
+    reach = maze_lib.reachable_cells(env.spec)
+    assert all(reach[i, j] for i, j in env.spec.goal_cells)
+    # the MJCF loads and has one box per wall cell
+    names = [env.mj_model.geom(g).name for g in range(env.mj_model.ngeom)]
+    assert sum(n.startswith("wall_") for n in names) == len(env.spec.wall_cells())
+
+
+@pytest.mark.parametrize("name", POINT_ENVS)
+def test_jit_vmap_smoke_traces_once(name):
+    chex.clear_trace_counter()
+    env = envs_mjx.make(name)
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def run(keys, actions):
+        s = jax.vmap(env.reset)(keys)
+        s = jax.vmap(env.step)(s, actions)
+        return s
+
+    keys = jax.random.split(jax.random.key(0), 8)
+    for i in range(3):
+        s = run(keys, jnp.full((8, 2), 0.1 * i))
+    assert s.obs.shape == (8, 6) and s.goal.shape == (8, 6)
+    assert np.isfinite(np.asarray(s.obs)).all()
+    np.testing.assert_array_equal(np.asarray(s.t), 1)
+    assert set(np.asarray(s.reward).tolist()) <= {0.0, -1.0}
+
+
+def test_reward_and_goal_test():
+    env = envs_mjx.make("PointNMaze")
+    a = jnp.array([[0.0, 7.6, 1, 1, 1, 1], [0.0, 7.4, 0, 0, 0, 0]])
+    g = jnp.broadcast_to(jnp.asarray(env.final_goals[0]), a.shape)
+    np.testing.assert_array_equal(np.asarray(env.reward(a, g)), [0.0, -1.0])
+    s = env.reset(jax.random.key(3), goal=jnp.zeros(6))
+    assert float(s.reward) == 0.0  # starts within 0.5 of the origin goal
+
+
+def test_global_xy_action_mode_and_custom_grid():
+    grid = ["....", ".R.G", "...."]  # no border: outside the grid counts as wall
+    env = envs_mjx.make_maze_env(grid, horizon=20, action_mode="global_xy")
+    s = env.reset(jax.random.key(0))
+    s = jax.jit(lambda s: jax.lax.fori_loop(0, 30, lambda i, s: env.step(s, jnp.array([0.0, -1.0])), s))(s)
+    y = float(s.obs[1])
+    assert -4 - 2 + 0.4 - 1e-3 <= y < -4, y  # pressed against the implicit border wall
+    assert float(s.done) == 1.0
+
+
+@pytest.mark.parametrize("grid, match", [
+    (["BBB", "BR", "BBB"], "ragged rows: row 1"),
+    (["BBBB", "B..B", "BBBB"], "no start"),
+    (["BBBB", "BRxB", "BBBB"], "unknown character 'x' at row 1, column 2"),
+    (["BBBBB", "BRBGB", "BBBBB"], "goal 'G' at row 1, column 3 is walled off"),
+    (["BBBB", "BR.B", "BBBB"], "no goal"),
+    (["BBBBB", "BRRGB", "BBBBB"], "2 start cells"),
+])
+def test_malformed_grids_are_refused(grid, match):
+    with pytest.raises(ValueError, match=match):
+        envs_mjx.make_maze_env(grid)
+
+
+def test_unknown_env_lists_known():
+    with pytest.raises(ValueError, match="PointNMaze"):
+        envs_mjx.make("NoSuchMaze")

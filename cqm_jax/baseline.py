@@ -81,7 +81,7 @@ class Baseline:
 
     def rollout(self, agent_state: AgentState, key, hparams: dict, random_actions=False,
                 reset_goals=None, goal_fn: Optional[Callable] = None, goal_carry=None,
-                explore: bool = True) -> Rollout:
+                explore: bool = True, init_state=None) -> Rollout:
         """Roll out `num_envs` fresh episodes of env.horizon steps in one `lax.scan`.
 
         random_actions: bool scalar (may be traced): act uniformly in [low, high] instead.
@@ -89,11 +89,15 @@ class Baseline:
         goal_fn(carry, obs (E, obs), task_goal (E, obs), t) -> (carry, goal (E, obs)) picks the
         goal to act on at step t (default: the task goal), starting from `goal_carry`.
         explore (static): exploration noise of agent.act.
+        init_state: batched env states to start from instead of resetting (the CQM trainer
+        resets first, to pick goals from o_0, then hands the states in).
         """
         env, n = self.env, self.num_envs
         key_reset, key_steps = jax.random.split(key)
         reset_keys = jax.random.split(key_reset, n)
-        if reset_goals is None:
+        if init_state is not None:
+            env_state = init_state
+        elif reset_goals is None:
             env_state = jax.vmap(lambda k: env.reset(k))(reset_keys)
         else:
             env_state = jax.vmap(env.reset)(reset_keys, reset_goals)

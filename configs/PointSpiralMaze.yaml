@@ -1,0 +1,21 @@
+# Paper values (SPEC section 2, paper Appendix D tables) for PointSpiralMaze.
+env: PointSpiralMaze
+agent: td3
+env_steps: 1000000
+num_envs: 32
+iters_per_chunk: 5
+hidden: [256, 256, 256]
+batch_size: 1024
+buffer_size: 2500000
+updates_per_step: 1.0
+num_codes: 128
+code_dim: 64
+vq_hidden: [256, 256]
+max_nodes: 300
+graph_every: 5
+top_k: 20
+cutoff: 7.0
+goal_noise: 4.0
+vq_buffer_size: 100000
+beta: -20.0
+kappa: 1.0

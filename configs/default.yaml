@@ -1,0 +1,26 @@
+# Small CPU default: PointNMaze with tiny networks, so `python -m cqm_jax.train` shows the whole
+# loop (curriculum, graph, waypoints, alpha) on a laptop CPU in minutes. Not the paper's sizes:
+# see PointNMaze.yaml for those.
+env: PointNMaze
+env_steps: 48000
+num_envs: 8
+iters_per_chunk: 5
+hidden: [64, 64]
+batch_size: 256
+buffer_size: 120000
+updates_per_step: 0.25
+num_codes: 32
+code_dim: 16
+vq_hidden: [64, 64]
+vq_batch_size: 256
+vq_updates_per_step: 0.05
+max_waypoints: 12
+top_k: 10
+kde_samples: 1000
+cutoff: 10.0
+goal_noise: 2.0
+vq_buffer_size: 10000
+beta: -20.0
+kappa: 1.0
+checkpoint_every: 4
+plot_every: 4

@@ -1,0 +1,238 @@
+"""Training configuration: one frozen dataclass, presets in ``configs/*.yaml``, validation.
+
+Fields split into *static* ones (shapes, capacities, counts, switches: they fix the compiled
+program) and *traced* ones (the scalars in :data:`TRACED`: learning rates, noise, thresholds,
+beta, kappa, ...), which travel as a pytree of float32 scalars so that a sweep can ``vmap`` them
+with no code change. Every constraint is checked on the host by :func:`validate` before anything
+is traced, and raises ``ValueError`` naming the field and the value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from typing import Any
+
+import yaml
+
+CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")
+
+# Scalars that may be traced (and swept with vmap). Everything else is static.
+TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "policy_noise",
+          "noise_clip", "action_l2", "sac_alpha_lr", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
+          "goal_noise", "eta_eps", "kde_bandwidth")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Every hyperparameter of a CQM run (SPEC section 2 for the paper's values)."""
+
+    # --- what to train
+    env: str = "PointNMaze"
+    agent: str = "auto"  # td3 | sac | auto (TD3 for point envs, SAC for ant envs, as the paper)
+    env_steps: int = 200_000  # total per seed
+    num_envs: int = 16  # parallel envs per seed (E)
+    iters_per_chunk: int = 10  # CQM iterations per compiled lax.scan chunk
+    # --- agent (static)
+    hidden: tuple = (256, 256, 256)
+    batch_size: int = 1024
+    buffer_size: int = 2_500_000  # transitions
+    updates_per_step: float = 1.0  # gradient steps per env step collected
+    gamma: float = 0.99
+    actor_every: int = 2
+    target_every: int = 10
+    random_episodes: int = 20  # initial random rollouts (per seed, over all its envs)
+    her_future_cap: int = 150
+    # --- agent (traced)
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    tau: float = 0.005  # Polyak 0.995
+    expl_noise: float = 0.1
+    random_eps: float = 0.2
+    policy_noise: float = 0.05
+    noise_clip: float = 0.5  # TD3 target-noise clip (unit actions)
+    action_l2: float = 0.01
+    sac_alpha_lr: float = 3e-4
+    her_ratio: float = 0.8
+    graph_her_ratio: float = 1.0
+    # --- VQ-VAE
+    num_codes: int = 128
+    code_dim: int = 64
+    vq_hidden: tuple = (256, 256)
+    vq_buffer_size: int = 10_000
+    vq_batch_size: int = 1024
+    vq_updates_per_step: float = 1.0
+    vq_lr: float = 1e-3
+    # --- graph and curriculum
+    max_nodes: int = 300
+    max_waypoints: int = 32
+    graph_every: int = 5  # M: iterations (= episodes of each env) between graph rebuilds
+    top_k: int = 20
+    cutoff: float = 10.0
+    goal_noise: float = 2.0
+    eta_eps: float = 1e-3
+    beta: float = -20.0
+    kappa: float = 1.0
+    kde_bandwidth: float = 0.1
+    kde_samples: int = 2000  # achieved observations kept for the KDE
+    # --- ablations (paper Fig. 9)
+    curriculum: bool = True  # False: final goal only ("without curriculum")
+    use_graph: bool = True  # False: direct TemporalDist instead of geodesic ("without graph")
+    planning: bool = True  # False: no waypoints ("without planning")
+    goal_convergence: bool = True  # False: alpha = 0 ("without goal convergence")
+    landmarks: str = "codes"  # codes | replay ("landmarks from replay buffer")
+    replay_candidates: int = 2048
+    # --- run
+    seed: int = 0
+    seeds: int = 1
+    checkpoint_every: int = 10  # chunks
+    plot_every: int = 5  # chunks
+
+    def replace(self, **kw) -> "Config":
+        return dataclasses.replace(self, **kw)
+
+    @property
+    def agent_kind(self) -> str:
+        if self.agent != "auto":
+            return self.agent
+        return "sac" if self.env.startswith("Ant") else "td3"
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+
+
+def _coerce(name: str, value: Any) -> Any:
+    """Turn a YAML/CLI value into the field's type, or raise naming the field."""
+    default = FIELDS[name].default
+    try:
+        if isinstance(default, bool):
+            if isinstance(value, str):
+                low = value.strip().lower()
+                if low in ("1", "true", "yes", "on"):
+                    return True
+                if low in ("0", "false", "no", "off"):
+                    return False
+                raise ValueError
+            if isinstance(value, (bool, int)) and value in (0, 1):
+                return bool(value)
+            raise ValueError
+        if isinstance(default, int):
+            if isinstance(value, str):
+                value = float(value.replace("_", ""))
+            if isinstance(value, float) and not value.is_integer():
+                raise ValueError
+            if isinstance(value, bool):
+                raise ValueError
+            return int(value)
+        if isinstance(default, float):
+            if isinstance(value, bool):
+                raise ValueError
+            return float(value)
+        if isinstance(default, tuple):
+            if isinstance(value, str):
+                value = [v for v in value.replace("x", ",").split(",") if v.strip()]
+            return tuple(int(v) for v in value)
+        if isinstance(default, str):
+            if not isinstance(value, str):
+                raise ValueError
+            return value
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: cannot read {value!r} as {type(default).__name__}") from None
+    return value
+
+
+def from_dict(d: dict, base: Config | None = None) -> Config:
+    """A Config from a mapping; unknown keys are errors."""
+    base = base or Config()
+    unknown = sorted(set(d) - set(FIELDS))
+    if unknown:
+        raise ValueError(f"config: unknown keys {unknown}; known keys: {sorted(FIELDS)}")
+    return base.replace(**{k: _coerce(k, v) for k, v in d.items()})
+
+
+def preset_names() -> list[str]:
+    return sorted(f[:-5] for f in os.listdir(CONFIG_DIR) if f.endswith(".yaml"))
+
+
+def load_yaml(path: str) -> dict:
+    """Read a YAML mapping with the safe loader."""
+    with open(path) as f:
+        data = yaml.safe_load(f)
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(f"config file {path}: expected a mapping of keys to values")
+    return data
+
+
+def load_preset(name: str) -> Config:
+    """A preset from ``configs/<name>.yaml`` (or a path to a YAML file)."""
+    path = name if name.endswith((".yaml", ".yml")) else os.path.join(CONFIG_DIR, f"{name}.yaml")
+    if not os.path.exists(path):
+        raise ValueError(f"preset: unknown preset {name!r}; known presets: {preset_names()}")
+    return from_dict(load_yaml(path))
+
+
+def derived(cfg: Config, horizon: int) -> dict:
+    """Counts that follow from the config and the env's horizon."""
+    steps_per_iter = cfg.num_envs * horizon
+    n_iters = max(1, math.ceil(cfg.env_steps / steps_per_iter))
+    n_chunks = max(1, math.ceil(n_iters / cfg.iters_per_chunk))
+    return dict(
+        steps_per_iter=steps_per_iter,
+        updates_per_iter=max(1, int(round(cfg.updates_per_step * steps_per_iter))),
+        vq_updates_per_iter=max(1, int(round(cfg.vq_updates_per_step * steps_per_iter))),
+        random_iters=max(1, math.ceil(cfg.random_episodes / cfg.num_envs)) if cfg.random_episodes else 0,
+        n_iters=n_chunks * cfg.iters_per_chunk,
+        n_chunks=n_chunks,
+        buffer_episodes=cfg.buffer_size // horizon,
+        vq_buffer_episodes=max(1, cfg.vq_buffer_size // horizon),
+    )
+
+
+def validate(cfg: Config, horizon: int | None = None) -> None:
+    """Check every constraint before tracing; raise ValueError naming the field and value."""
+    def need(cond, field, why):
+        if not cond:
+            raise ValueError(f"{field}: {why}, got {getattr(cfg, field)!r}")
+
+    for f in ("env_steps", "num_envs", "iters_per_chunk", "batch_size", "buffer_size",
+              "num_codes", "code_dim", "vq_buffer_size", "vq_batch_size", "max_nodes",
+              "max_waypoints", "graph_every", "top_k", "seeds", "actor_every", "target_every",
+              "her_future_cap", "kde_samples", "checkpoint_every", "plot_every",
+              "replay_candidates"):
+        need(getattr(cfg, f) > 0, f, "must be a positive integer")
+    need(cfg.random_episodes >= 0, "random_episodes", "must be >= 0")
+    need(cfg.agent in ("auto", "td3", "sac"), "agent", "must be 'td3', 'sac' or 'auto'")
+    need(cfg.landmarks in ("codes", "replay"), "landmarks", "must be 'codes' or 'replay'")
+    need(len(cfg.hidden) > 0 and all(h > 0 for h in cfg.hidden), "hidden", "needs positive sizes")
+    need(len(cfg.vq_hidden) > 0 and all(h > 0 for h in cfg.vq_hidden), "vq_hidden",
+         "needs positive sizes")
+    need(0 < cfg.gamma < 1, "gamma", "must lie in (0, 1)")
+    need(cfg.updates_per_step > 0, "updates_per_step", "must be positive")
+    need(cfg.vq_updates_per_step > 0, "vq_updates_per_step", "must be positive")
+    for f in ("actor_lr", "critic_lr", "vq_lr", "sac_alpha_lr", "kde_bandwidth"):
+        need(getattr(cfg, f) > 0, f, "must be positive")
+    for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps"):
+        need(0 <= getattr(cfg, f) <= 1, f, "must lie in [0, 1]")
+    for f in ("expl_noise", "policy_noise", "noise_clip", "action_l2", "goal_noise", "kappa", "eta_eps"):
+        need(getattr(cfg, f) >= 0, f, "must be >= 0")
+    need(cfg.cutoff > 0, "cutoff", "must be positive")
+    need(cfg.max_nodes <= 300 or cfg.landmarks == "replay", "max_nodes",
+         "is capped at 300 (paper), raise it only with landmarks=replay")
+    need(cfg.top_k <= cfg.max_nodes, "top_k", f"must not exceed max_nodes={cfg.max_nodes}")
+    if cfg.landmarks == "codes":
+        need(cfg.top_k <= cfg.num_codes, "top_k", f"must not exceed num_codes={cfg.num_codes}")
+    if horizon is not None:
+        d = derived(cfg, horizon)
+        need(cfg.buffer_size >= cfg.num_envs * horizon, "buffer_size",
+             f"must hold one iteration of episodes (num_envs * horizon = {cfg.num_envs * horizon})")
+        need(cfg.batch_size <= cfg.buffer_size, "batch_size",
+             f"must not exceed buffer_size={cfg.buffer_size}")
+        need(cfg.vq_buffer_size >= horizon, "vq_buffer_size",
+             f"must hold at least one episode (horizon {horizon})")
+        need(cfg.kde_samples <= d["vq_buffer_episodes"] * (horizon + 1), "kde_samples",
+             f"must not exceed the VQ buffer's {d['vq_buffer_episodes'] * (horizon + 1)} observations")
+        need(cfg.max_waypoints >= 2, "max_waypoints", "must be at least 2 (a waypoint and the goal)")
+        need(cfg.her_future_cap >= 1, "her_future_cap", "must be >= 1")

@@ -1,0 +1,71 @@
+"""Plots of a run: learning curves and the maze with its landmark graph (like paper Fig. 5)."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+from envs_mjx import maze as maze_lib  # noqa: E402
+
+
+def plot_curves(rows: list[dict], labels: list[str], path: str) -> None:
+    """Success, curriculum-goal distance and alpha against env steps, one line per member."""
+    if not rows:
+        return
+    steps = np.array([r["env_steps"] for r in rows])
+    panels = [("success_any", "success rate (final goal)"),
+              ("curriculum_goal_distance", "curriculum goal to final goal (x-y)"),
+              ("alpha", "alpha (Eq. 6)"), ("graph_nodes", "graph nodes")]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.3))
+    for ax, (key, title) in zip(axes, panels):
+        vals = np.array([r[key] for r in rows], dtype=float)  # (n_rows, n_members)
+        for i, lab in enumerate(labels):
+            ax.plot(steps, vals[:, i], lw=1.2, label=lab)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("env steps per member")
+        ax.grid(alpha=0.3)
+    if len(labels) <= 8:
+        axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def draw_maze(ax, spec: maze_lib.MazeSpec) -> None:
+    for cx, cy, hx, hy in maze_lib.wall_boxes(spec):
+        ax.add_patch(Rectangle((cx - hx, cy - hy), 2 * hx, 2 * hy, color="0.35", lw=0))
+    x0, x1, y0, y1 = spec.extent
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+
+
+def plot_graph(spec, nodes_xy, node_mask, edge_dist, goals_xy, goal_is_final, final_goals_xy,
+               path: str, title: str = "") -> None:
+    """The maze, graph nodes and edges, recent curriculum goals and the final goal(s)."""
+    fig, ax = plt.subplots(figsize=(5, 5 * (spec.extent[3] - spec.extent[2])
+                                    / max(spec.extent[1] - spec.extent[0], 1e-6) + 0.4))
+    draw_maze(ax, spec)
+    nodes_xy, node_mask = np.asarray(nodes_xy), np.asarray(node_mask, bool)
+    edges = np.isfinite(np.asarray(edge_dist)) & node_mask[:, None] & node_mask[None]
+    for i, j in zip(*np.nonzero(edges)):
+        ax.plot(nodes_xy[[i, j], 0], nodes_xy[[i, j], 1], color="tab:blue", lw=0.4, alpha=0.35)
+    ax.scatter(nodes_xy[node_mask, 0], nodes_xy[node_mask, 1], s=10, c="tab:blue",
+               label=f"landmarks ({node_mask.sum()})", zorder=3)
+    goals_xy, goal_is_final = np.asarray(goals_xy), np.asarray(goal_is_final, bool)
+    cur = ~goal_is_final
+    if cur.any():
+        ax.scatter(goals_xy[cur, 0], goals_xy[cur, 1], s=22, marker="x", c="tab:orange",
+                   label="curriculum goals", zorder=4)
+    f = np.asarray(final_goals_xy)
+    ax.scatter(f[:, 0], f[:, 1], s=120, marker="*", c="tab:red", label="final goal", zorder=5)
+    ax.scatter([0], [0], s=40, marker="o", c="k", label="start", zorder=5)
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,302 @@
+"""``python -m cqm_jax.train``: train CQM, several seeds (and sweep points) in one program.
+
+The host only loops over compiled chunks (``Trainer.train_chunk``, a ``lax.scan`` over
+iterations): after each it logs metrics (JSONL + TensorBoard), updates the progress bar, redraws
+the plots and checkpoints every ``--checkpoint-every`` chunks and on Ctrl-C. ``--resume RUN_DIR``
+continues from the last checkpoint exactly (the resolved config is read from the run dir).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import os
+import signal
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs_mjx
+from cqm_jax import checkpoint as ckpt
+from cqm_jax import config as config_lib
+from cqm_jax.config import TRACED, Config
+from cqm_jax.trainer import hparams_from_config, make_train
+
+FIELD_HELP = {
+    "env": "environment name (see envs_mjx.list_envs())",
+    "agent": "td3, sac or auto (TD3 for point envs, SAC for ant envs, as the paper)",
+    "env_steps": "env steps to collect per member (seed or sweep point)",
+    "num_envs": "parallel envs per member (E): episodes per iteration",
+    "iters_per_chunk": "CQM iterations per compiled chunk (host logs between chunks)",
+    "hidden": "actor/critic hidden sizes, e.g. 256,256,256",
+    "batch_size": "RL minibatch size", "buffer_size": "RL replay capacity in transitions",
+    "updates_per_step": "gradient steps per env step collected (paper: 1)",
+    "gamma": "discount", "actor_every": "actor update every N critic steps",
+    "target_every": "target (Polyak) update every N steps",
+    "random_episodes": "initial episodes with random actions",
+    "her_future_cap": "HER future window in steps (paper 150)",
+    "actor_lr": "actor learning rate", "critic_lr": "critic learning rate (also graph critic)",
+    "tau": "Polyak rate (1 - 0.995)", "expl_noise": "TD3 Gaussian exploration noise (x a_max)",
+    "random_eps": "TD3 share of uniform-random actions", "policy_noise": "TD3 target-policy noise",
+    "noise_clip": "TD3 target-noise clip",
+    "action_l2": "TD3 actor action L2 penalty", "sac_alpha_lr": "SAC temperature learning rate",
+    "her_ratio": "HER relabel ratio, agent critic", "graph_her_ratio": "HER ratio, graph critic",
+    "num_codes": "VQ-VAE codebook size k", "code_dim": "VQ-VAE code dimension",
+    "vq_hidden": "VQ-VAE MLP hidden sizes", "vq_buffer_size": "VQ buffer (recent) in transitions",
+    "vq_batch_size": "VQ-VAE minibatch", "vq_updates_per_step": "VQ-VAE steps per env step",
+    "vq_lr": "VQ-VAE learning rate", "max_nodes": "landmark graph capacity (paper 300)",
+    "max_waypoints": "waypoint slots per plan (goal included)",
+    "graph_every": "M: iterations between alpha refits / graph rebuilds",
+    "top_k": "curriculum: top-k landmarks by geodesic distance (ours: 20)",
+    "cutoff": "edge cutoff in temporal-distance steps", "goal_noise": "x-y noise on curriculum goals",
+    "eta_eps": "uncertainty eps in 1/(mu + eps)", "beta": "alpha offset beta (Eq. 6)",
+    "kappa": "alpha slope kappa (Eq. 6)", "kde_bandwidth": "KDE bandwidth (z-normalised)",
+    "kde_samples": "achieved samples in the KDE", "curriculum": "false: final goal only (ablation)",
+    "use_graph": "false: direct temporal distance, no geodesic (ablation)",
+    "planning": "false: no waypoints (ablation)",
+    "goal_convergence": "false: alpha = 0 (ablation)",
+    "landmarks": "codes (decoded VQ codes) or replay (quantised replay observations; ablation)",
+    "replay_candidates": "candidates for landmarks=replay", "seed": "root PRNG seed",
+    "seeds": "independent seeds per sweep point (vmapped)",
+    "checkpoint_every": "checkpoint every N chunks (and on Ctrl-C)",
+    "plot_every": "redraw plots every N chunks",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="python -m cqm_jax.train", description=__doc__,
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--preset", default="default",
+                    help=f"a configs/*.yaml name or a YAML path; presets: {config_lib.preset_names()}")
+    ap.add_argument("--run-dir", default=None, help="output directory (default runs/<env>-<time>)")
+    ap.add_argument("--resume", default=None, metavar="RUN_DIR",
+                    help="continue the run in RUN_DIR from its last checkpoint")
+    ap.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
+                    help=f"vmap a traced hyperparameter over values; one of {list(TRACED)}")
+    ap.add_argument("--no-progress", action="store_true", help="plain log lines, no progress bar")
+    for f in dataclasses.fields(Config):
+        flag = "--" + f.name.replace("_", "-")
+        ap.add_argument(flag, dest=f.name, default=None,
+                        help=f"{FIELD_HELP.get(f.name, f.name)} (preset value; base {f.default!r})")
+    return ap
+
+
+def parse_sweeps(items: list[str]) -> dict[str, list[float]]:
+    sweeps = {}
+    for item in items:
+        name, _, values = item.partition("=")
+        name = name.strip().replace("-", "_")
+        if name not in TRACED:
+            raise ValueError(f"--sweep: {name!r} is not a traced hyperparameter; one of {list(TRACED)}")
+        try:
+            vals = [float(v) for v in values.split(",") if v.strip()]
+        except ValueError:
+            raise ValueError(f"--sweep {name}: values must be numbers, got {values!r}") from None
+        if not vals:
+            raise ValueError(f"--sweep {name}: no values given")
+        sweeps[name] = vals
+    return sweeps
+
+
+def members_of(cfg: Config, sweeps: dict[str, list[float]]):
+    """(labels, stacked hparams) for every sweep point x seed."""
+    base = hparams_from_config(cfg)
+    names = list(sweeps)
+    labels, rows = [], []
+    for point in itertools.product(*[sweeps[n] for n in names]) if names else [()]:
+        sub = cfg.replace(**dict(zip(names, point)))
+        config_lib.validate(sub)  # each sweep value is checked like a flag
+        for s in range(cfg.seeds):
+            tag = ",".join(f"{n}={v:g}" for n, v in zip(names, point))
+            labels.append(f"{tag}/seed{s}" if tag else f"seed{s}")
+            rows.append({**base, **{("alpha_lr" if n == "sac_alpha_lr" else n): jnp.float32(v)
+                                    for n, v in zip(names, point)}})
+    hp = {k: jnp.stack([r[k] for r in rows]) for k in base}
+    return labels, hp
+
+
+def resolve_config(args) -> Config:
+    cfg = config_lib.load_preset(args.preset)
+    overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(Config)
+                 if getattr(args, f.name) is not None}
+    return config_lib.from_dict(overrides, cfg)
+
+
+class _Interrupt:
+    """First Ctrl-C: finish the chunk, checkpoint, stop. Second: stop at once."""
+
+    def __init__(self):
+        self.flag = False
+        self._prev = signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, *_):
+        if self.flag:
+            signal.signal(signal.SIGINT, self._prev)
+            raise KeyboardInterrupt
+        self.flag = True
+        print("\n[cqm] interrupt: finishing this chunk, then checkpointing", flush=True)
+
+    def restore(self):
+        signal.signal(signal.SIGINT, self._prev)
+
+
+def _rows_of(metrics: dict, labels: list[str]) -> list[dict]:
+    """Chunk metrics (iters, members) -> one row per iteration with a list per member."""
+    env_steps = np.asarray(metrics.pop("env_steps"))
+    arrs = {k: np.asarray(v, dtype=np.float64) for k, v in metrics.items()}
+    rows = []
+    for i in range(env_steps.shape[0]):
+        row = {"env_steps": int(env_steps[i])}
+        row.update({k: [float(x) for x in v[i]] for k, v in arrs.items()})
+        rows.append(row)
+    return rows
+
+
+def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_bar: bool = True,
+        max_chunks: int | None = None) -> dict:
+    """Train; returns a summary dict. ``max_chunks`` stops early (tests) with a checkpoint."""
+    from cqm_jax import plots
+    env = envs_mjx.make(cfg.env)
+    config_lib.validate(cfg, env.horizon)
+    labels, hp = members_of(cfg, sweeps)
+    trainer = make_train(cfg, env, n_members=len(labels))
+    sizes = trainer.sizes
+    os.makedirs(run_dir, exist_ok=True)
+    ckpt_dir = os.path.join(run_dir, "checkpoints")
+    metrics_path = os.path.join(run_dir, "metrics.jsonl")
+    key = jax.random.key(cfg.seed)
+
+    t0 = time.perf_counter()
+    chunk_fn = jax.jit(trainer.train_chunk, donate_argnums=0)
+    if resume:
+        abstract = jax.eval_shape(trainer.init, key)
+        state, prog = ckpt.restore(ckpt_dir, abstract)
+        start = int(prog["chunk"])
+        rows_done = int(prog["rows"])
+        with open(metrics_path) if os.path.exists(metrics_path) else open(os.devnull) as f:
+            kept = [line for _, line in zip(range(rows_done), f)]
+        with open(metrics_path, "w") as f:
+            f.writelines(kept)
+        rows_all = [json.loads(line) for line in kept]
+    else:
+        state = jax.jit(trainer.init)(key)
+        start, rows_all = 0, []
+        open(metrics_path, "w").close()
+        ckpt.write_json_atomic(os.path.join(run_dir, "config.json"),
+                               {"config": dataclasses.asdict(cfg), "sweeps": sweeps,
+                                "members": labels})
+    compiled = chunk_fn.lower(state, hp).compile()
+    compile_s = time.perf_counter() - t0
+    print(f"[cqm] {cfg.env}: {len(labels)} member(s), {sizes['n_chunks']} chunks of "
+          f"{cfg.iters_per_chunk} iterations x {sizes['steps_per_iter']} env steps; "
+          f"{sizes['updates_per_iter']} updates/iter; compile {compile_s:.1f}s", flush=True)
+
+    writer = None
+    try:
+        from tensorboardX import SummaryWriter
+        writer = SummaryWriter(os.path.join(run_dir, "tb"))
+    except ImportError:
+        pass
+    bar = None
+    total = sizes["n_chunks"] * cfg.iters_per_chunk * sizes["steps_per_iter"]
+    if progress_bar:
+        from tqdm import tqdm
+        bar = tqdm(total=total, initial=start * cfg.iters_per_chunk * sizes["steps_per_iter"],
+                   unit="step", unit_scale=True, dynamic_ncols=True, file=sys.stdout)
+    interrupt = _Interrupt()
+    run_s, chunk = 0.0, start
+    last_chunk = sizes["n_chunks"] if max_chunks is None else min(sizes["n_chunks"], start + max_chunks)
+    try:
+        for chunk in range(start, last_chunk):
+            t = time.perf_counter()
+            state, met = compiled(state, hp)
+            met = jax.device_get(met)
+            dt = time.perf_counter() - t
+            run_s += dt
+            rows = _rows_of(dict(met), labels)
+            rows_all += rows
+            with open(metrics_path, "a") as f:
+                for r in rows:
+                    f.write(json.dumps(r) + "\n")
+            last = rows[-1]
+            sps = cfg.iters_per_chunk * sizes["steps_per_iter"] * len(labels) / dt
+            if writer is not None:
+                for r in rows:
+                    for k, v in r.items():
+                        if k != "env_steps" and np.all(np.isfinite(v)):
+                            writer.add_scalar(k, float(np.mean(v)), r["env_steps"])
+            post = dict(sps=f"{sps:,.0f}", success=f"{np.mean(last['success_any']):.2f}",
+                        alpha=f"{np.mean(last['alpha']):.2f}",
+                        nodes=f"{np.mean(last['graph_nodes']):.0f}")
+            if bar is not None:
+                bar.set_postfix(post, refresh=False)
+                bar.update(cfg.iters_per_chunk * sizes["steps_per_iter"])
+            else:
+                print(f"[cqm] chunk {chunk + 1}/{sizes['n_chunks']} steps {last['env_steps']:,} "
+                      + " ".join(f"{k}={v}" for k, v in post.items()), flush=True)
+            done = chunk + 1 == last_chunk
+            if (chunk + 1) % cfg.plot_every == 0 or done or interrupt.flag:
+                _draw(plots, trainer, state, rows_all, labels, run_dir)
+            if (chunk + 1) % cfg.checkpoint_every == 0 or done or interrupt.flag:
+                ckpt.save(ckpt_dir, chunk + 1, state, {"chunk": chunk + 1, "rows": len(rows_all)})
+            if interrupt.flag:
+                print(f"[cqm] checkpoint written at chunk {chunk + 1}; resume with "
+                      f"--resume {run_dir}", flush=True)
+                break
+    finally:
+        interrupt.restore()
+        if bar is not None:
+            bar.close()
+        if writer is not None:
+            writer.close()
+    final = rows_all[-1] if rows_all else {}
+    summary = {"compile_s": compile_s, "run_s": run_s, "chunks_done": chunk + 1 - start,
+               "env_steps": final.get("env_steps", 0), "members": labels,
+               "success_any": final.get("success_any"), "interrupted": interrupt.flag}
+    ckpt.write_json_atomic(os.path.join(run_dir, "summary.json"), summary)
+    print(f"[cqm] done: compile {compile_s:.1f}s, run {run_s:.1f}s; final success "
+          f"{final.get('success_any')}; outputs in {run_dir}", flush=True)
+    return summary
+
+
+def _draw(plots, trainer, state, rows, labels, run_dir):
+    plots.plot_curves(rows, labels, os.path.join(run_dir, "curves.png"))
+    m = jax.device_get(jax.tree.map(lambda x: x[0], state.members))
+    env = trainer.env
+    plots.plot_graph(env.spec, env.xy(m.graph.nodes), m.graph.node_mask, m.graph.edge_dist,
+                     env.xy(m.last_goals), m.last_is_final, env.xy(env.final_goals),
+                     os.path.join(run_dir, "graph.png"),
+                     title=f"{env.name} {labels[0]} at {rows[-1]['env_steps']:,} env steps")
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.resume:
+            with open(os.path.join(args.resume, "config.json")) as f:
+                saved = json.load(f)
+            cfg = config_lib.from_dict(saved["config"])
+            sweeps = {k: list(v) for k, v in saved["sweeps"].items()}
+            run_dir = args.resume
+        else:
+            cfg = resolve_config(args)
+            sweeps = parse_sweeps(args.sweep)
+            if cfg.env not in envs_mjx.list_envs():
+                raise ValueError(f"env: unknown name {cfg.env!r}; known envs: {envs_mjx.list_envs()}")
+            run_dir = args.run_dir or os.path.join("runs", f"{cfg.env}-{time.strftime('%Y%m%d-%H%M%S')}")
+        config_lib.validate(cfg, envs_mjx.make(cfg.env).horizon)
+    except (ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    summary = run(cfg, run_dir, sweeps, resume=bool(args.resume), progress_bar=not args.no_progress)
+    return 130 if summary["interrupted"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

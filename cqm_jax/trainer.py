@@ -1,0 +1,293 @@
+"""The CQM trainer as pure functions: ``make_train(config, env) -> Trainer``.
+
+One CQM iteration (paper Algorithm 1, SPEC section 2) for the E parallel envs of one member
+(a seed, or one point of a sweep):
+  1. reset; curriculum goal (Eq. 5) from the landmark graph, or with probability alpha the
+     final goal; x-y noise on curriculum goals (``goal_noise``);
+  2. plan waypoints on the graph from phi(o_0) to the goal (``graph.plan_path``);
+  3. roll out H steps following waypoints (``waypoints.advance_waypoint``), acting with
+     exploration; the first ``random_episodes`` episodes act at random;
+  4. store episodes in the RL buffer and the (smaller, recent) VQ buffer; count visited codes;
+  5. every M iterations: refit alpha (Eq. 6, KDE KL), resample dead codes, rebuild the graph
+     (Alg. 2 + edges + Floyd-Warshall), reset the visit counts;
+  6. gradient steps: agent critic/actor + graph critic (``Baseline.update_steps``) and VQ-VAE;
+  7. an evaluation rollout on the final goal(s) with the deterministic policy and planning,
+     which gives the success metrics (not stored, not counted as env steps).
+
+The loop grows from the plain HER baseline (``cqm_jax.baseline``): its rollout and update
+steps are reused, and ``curriculum=False`` is exactly that baseline's final-goal training.
+
+Members are vmapped; the iteration counter is shared by all members and kept outside the
+vmapped axis (``RunState.iteration``), so that "every M iterations" and "random phase" are
+real branches of the compiled program rather than selects evaluated for every member.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from cqm_jax import curriculum as curr_lib
+from cqm_jax import graph as graph_lib
+from cqm_jax import waypoints as wp_lib
+from cqm_jax.agents import AgentState, make_agent
+from cqm_jax.baseline import make_baseline
+from cqm_jax.buffer import BufferState, make_buffer
+from cqm_jax.config import TRACED, Config, derived, validate
+from cqm_jax.vqvae import VQState, make_vqvae
+
+
+@struct.dataclass
+class VQBufferState:
+    obs: jax.Array  # (n_vq_episodes, H + 1, obs_size) recent observations for the VQ-VAE
+    insert_pos: jax.Array  # () int32
+    size: jax.Array  # () int32 filled episode slots
+
+
+@struct.dataclass
+class MemberState:
+    """Everything one member (seed / sweep point) learns; vmapped over members."""
+
+    key: jax.Array
+    agent: AgentState
+    buffer: BufferState
+    vq: VQState
+    vq_buffer: VQBufferState
+    graph: graph_lib.GraphState
+    curriculum: curr_lib.CurriculumState
+    alpha: jax.Array  # () mixture weight of Eq. 6
+    kl: jax.Array  # () last KL(p_gf || p_ag)
+    last_goals: jax.Array  # (E, obs_size) goals handed out in the last iteration (for plots)
+    last_is_final: jax.Array  # (E,) bool, whether each was the final goal
+
+
+@struct.dataclass
+class RunState:
+    """The whole training state: members (leading axis) plus the shared counters."""
+
+    members: MemberState
+    iteration: jax.Array  # () int32, iterations done (shared by all members)
+    env_steps: jax.Array  # () int32, env steps collected per member
+
+
+def hparams_from_config(cfg: Config) -> dict:
+    """The traced scalars of a config as float32 (names as the agent expects them)."""
+    hp = {name: jnp.float32(getattr(cfg, name)) for name in TRACED}
+    hp["alpha_lr"] = hp.pop("sac_alpha_lr")
+    return hp
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Trainer:
+    """Static pieces bound by :func:`make_train`; ``init`` and ``train_chunk`` are pure."""
+
+    cfg: Config
+    env: Any
+    agent: Any
+    buffer: Any
+    vq: Any
+    baseline: Any
+    sizes: dict
+    n_members: int
+
+    # ------------------------------------------------------------------ init
+    def init_member(self, key: jax.Array) -> MemberState:
+        cfg, env = self.cfg, self.env
+        k_agent, k_vq, k_run = jax.random.split(key, 3)
+        obs_size = env.observation_size
+        n_vq = self.sizes["vq_buffer_episodes"]
+        return MemberState(
+            key=k_run, agent=self.agent.init(k_agent), buffer=self.buffer.init(),
+            vq=self.vq.init(k_vq),
+            vq_buffer=VQBufferState(obs=jnp.zeros((n_vq, env.horizon + 1, obs_size), jnp.float32),
+                                    insert_pos=jnp.int32(0), size=jnp.int32(0)),
+            graph=graph_lib.empty_graph(self.max_nodes, obs_size),
+            curriculum=curr_lib.init_curriculum(cfg.num_codes),
+            alpha=jnp.float32(0.0), kl=jnp.float32(jnp.inf),
+            last_goals=jnp.zeros((cfg.num_envs, obs_size), jnp.float32),
+            last_is_final=jnp.ones((cfg.num_envs,), bool))
+
+    def init(self, key: jax.Array) -> RunState:
+        """Independent members from one root key (one fold per member)."""
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(self.n_members))
+        return RunState(members=jax.vmap(self.init_member)(keys), iteration=jnp.int32(0),
+                        env_steps=jnp.int32(0))
+
+    @property
+    def max_nodes(self) -> int:
+        cfg = self.cfg
+        return min(cfg.max_nodes, cfg.num_codes) if cfg.landmarks == "codes" else cfg.max_nodes
+
+    # ------------------------------------------------------------------ pieces
+    def _dist_fn(self, agent_state):
+        return lambda a, b: self.agent.temporal_distance(agent_state, a, b)
+
+    def _choose_goals(self, m: MemberState, key, hp, obs0, final_goal, random_phase):
+        """Step 1: curriculum goal (Eq. 5), final goal with probability alpha (Eq. 6)."""
+        cfg, env = self.cfg, self.env
+        n = cfg.num_envs
+        if not cfg.curriculum:
+            return final_goal, jnp.ones((n,), bool)
+        k_pick, k_noise, k_mix = jax.random.split(key, 3)
+        dist_fn = self._dist_fn(m.agent)
+        g = m.graph
+        d_start = jax.vmap(lambda o: graph_lib.geodesic_from_start(g, o, dist_fn, cfg.use_graph))(obs0)
+        eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
+        pick = lambda k, d: curr_lib.sample_curriculum_goal(k, g.nodes, g.node_mask, d, eta, cfg.top_k)
+        goal_c, idx = jax.vmap(pick)(jax.random.split(k_pick, n), d_start)
+        noise = jax.random.uniform(k_noise, (n, 2), minval=-1.0, maxval=1.0) * hp["goal_noise"]
+        goal_c = env.goal_noise_xy(goal_c, noise)
+        use_final = (jax.random.uniform(k_mix, (n,)) < m.alpha) | (idx < 0) | random_phase
+        return jnp.where(use_final[:, None], final_goal, goal_c), use_final
+
+    def _plan(self, m: MemberState, obs0, goals):
+        cfg = self.cfg
+        dist_fn = self._dist_fn(m.agent)
+        return jax.vmap(lambda o, g: graph_lib.plan_path(
+            m.graph, o, g, dist_fn, cfg.max_waypoints, cfg.planning))(obs0, goals)
+
+    def _reset(self, key):
+        return jax.vmap(self.env.reset)(jax.random.split(key, self.cfg.num_envs))
+
+    def _rollout(self, m: MemberState, key, hp, state0, random_phase, explore):
+        """Steps 2-3: plan from each env's o_0 to its goal (``state0.goal``), follow waypoints."""
+        env, n = self.env, self.cfg.num_envs
+        plan = self._plan(m, state0.obs, state0.goal)
+
+        def goal_fn(wp, obs, _task_goal, _t):
+            return jax.vmap(wp_lib.advance_waypoint, (0, 0, 0, None))(wp, obs, plan, env.goal_reached)
+
+        wp0 = jax.vmap(lambda _: wp_lib.init_waypoints())(jnp.arange(n))
+        ro = self.baseline.rollout(m.agent, key, hp, random_actions=random_phase,
+                                   init_state=state0, goal_fn=goal_fn, goal_carry=wp0,
+                                   explore=explore)
+        return ro, plan
+
+    def _store(self, m: MemberState, ro) -> MemberState:
+        """Step 4: RL buffer, VQ buffer, visit counts of the codes of the new observations."""
+        buf = self.buffer.add(m.buffer, ro.obs, ro.actions, ro.goals)
+        vb = m.vq_buffer
+        n_vq, n = vb.obs.shape[0], ro.obs.shape[0]
+        slots = (vb.insert_pos + jnp.arange(n, dtype=jnp.int32)) % n_vq
+        vb = VQBufferState(obs=vb.obs.at[slots].set(ro.obs), insert_pos=(vb.insert_pos + n) % n_vq,
+                           size=jnp.minimum(vb.size + n, n_vq))
+        codes, _ = self.vq.quantize(m.vq, ro.obs.reshape(-1, ro.obs.shape[-1]))
+        cs = curr_lib.update_counts(m.curriculum, codes)
+        return m.replace(buffer=buf, vq_buffer=vb, curriculum=cs)
+
+    def _recent_obs(self, vb: VQBufferState, key, n: int):
+        """``n`` observations drawn uniformly from the filled part of the VQ buffer."""
+        h1 = vb.obs.shape[1]
+        k_ep, k_t = jax.random.split(key)
+        ep = jax.random.randint(k_ep, (n,), 0, jnp.maximum(vb.size, 1))
+        t = jax.random.randint(k_t, (n,), 0, h1)
+        return vb.obs[ep, t]
+
+    def _rebuild(self, m: MemberState, key, hp) -> MemberState:
+        """Step 5: alpha from the KDE KL, dead-code resampling, graph rebuild, count reset."""
+        cfg = self.cfg
+        k_kde, k_res, k_cand, k_rs = jax.random.split(key, 4)
+        achieved = self._recent_obs(m.vq_buffer, k_kde, cfg.kde_samples)
+        kl = curr_lib.kde_kl(jnp.asarray(self.env.final_goals), achieved, hp["kde_bandwidth"])
+        alpha = curr_lib.mixture_alpha(kl, hp["beta"], hp["kappa"]) if cfg.goal_convergence else 0.0
+        recent = self._recent_obs(m.vq_buffer, k_res, min(cfg.kde_samples, 4096))
+        vq = self.vq.resample_dead_codes(m.vq, recent, k_rs, usage=m.curriculum.counts)
+        if cfg.landmarks == "codes":
+            cands = self.vq.decode_codes(vq)
+            codes = jnp.arange(cfg.num_codes, dtype=jnp.int32)
+        else:
+            replay = self._recent_obs(m.vq_buffer, k_cand, cfg.replay_candidates)
+            cands, codes = graph_lib.landmarks_from_replay(self.vq, vq, replay)
+        pairwise = lambda a, b: self.agent.pairwise_temporal_distance(m.agent, a, b)
+        g = graph_lib.build_graph(cands, jnp.ones(cands.shape[0], bool), pairwise, self.max_nodes,
+                                  hp["cutoff"], cand_codes=codes)
+        return m.replace(vq=vq, graph=g, alpha=jnp.asarray(alpha, jnp.float32), kl=kl,
+                         curriculum=curr_lib.reset_counts(m.curriculum))
+
+    def _vq_updates(self, vq: VQState, vb: VQBufferState, key, hp):
+        cfg = self.cfg
+
+        def step(s, k):
+            batch = self._recent_obs(vb, k, cfg.vq_batch_size)
+            return self.vq.update(s, batch, hp["vq_lr"])
+
+        vq, met = jax.lax.scan(step, vq, jax.random.split(key, self.sizes["vq_updates_per_iter"]))
+        return vq, jax.tree.map(jnp.mean, met)
+
+    # ------------------------------------------------------------------ one iteration
+    def iteration(self, m: MemberState, hp: dict, it: jax.Array, rebuild: jax.Array):
+        """One CQM iteration of one member. ``it`` (shared counter) and ``rebuild`` must not be
+        vmapped so that the rebuild is a real branch."""
+        cfg, env = self.cfg, self.env
+        key, k_goal, k_roll, k_rb, k_upd, k_vq, k_eval, k_reset = jax.random.split(m.key, 8)
+        random_phase = it < self.sizes["random_iters"]
+        state0 = self._reset(k_reset)  # final goals drawn by the env
+        goals, is_final = self._choose_goals(m, k_goal, hp, state0.obs, state0.goal, random_phase)
+        ro, plan = self._rollout(m, k_roll, hp, state0.replace(goal=goals), random_phase,
+                                 explore=True)
+        m = self._store(m, ro)
+        m = jax.lax.cond(rebuild, lambda mm: self._rebuild(mm, k_rb, hp), lambda mm: mm, m)
+        agent, upd = self.baseline.update_steps(m.agent, m.buffer, k_upd, hp,
+                                                self.sizes["updates_per_iter"], cfg.batch_size)
+        vq, vq_met = self._vq_updates(m.vq, m.vq_buffer, k_vq, hp)
+        m = m.replace(key=key, agent=agent, vq=vq, last_goals=goals, last_is_final=is_final)
+        k_eval_reset, k_eval_roll = jax.random.split(k_eval)
+        ev, _ = self._rollout(m, k_eval_roll, hp, self._reset(k_eval_reset), jnp.asarray(False),
+                              explore=False)
+
+        xy = env.xy
+        to_final = jnp.min(jnp.linalg.norm(xy(goals)[:, None] - xy(jnp.asarray(env.final_goals))[None],
+                                           axis=-1), axis=1)
+        train_m = self.baseline.episode_metrics(ro, prefix="train_")
+        eval_m = self.baseline.episode_metrics(ev)
+        metrics = {**eval_m, **train_m, **{k: v for k, v in upd.items()},
+                   **{"vq_" + k: v for k, v in vq_met.items()},
+                   "alpha": m.alpha, "kl": m.kl, "graph_nodes": jnp.sum(m.graph.node_mask),
+                   "graph_edges": jnp.sum(jnp.isfinite(m.graph.edge_dist)),
+                   "curriculum_goal_distance": jnp.mean(to_final),
+                   "final_goal_share": jnp.mean(is_final.astype(jnp.float32)),
+                   "waypoints": jnp.mean(plan.count.astype(jnp.float32)),
+                   "random_phase": random_phase.astype(jnp.float32)}
+        return m, metrics
+
+    # ------------------------------------------------------------------ a chunk
+    def train_chunk(self, state: RunState, hparams: dict):
+        """``cfg.iters_per_chunk`` iterations of every member in one ``lax.scan``.
+
+        ``hparams``: dict of float32 arrays of shape (n_members,). Returns (state, metrics) with
+        metrics stacked as (iters_per_chunk, n_members).
+        """
+        cfg = self.cfg
+        per_member = jax.vmap(self.iteration, in_axes=(0, 0, None, None))
+
+        def body(carry, _):
+            members, it = carry
+            rebuild = ((it + 1) % cfg.graph_every == 0) & (it + 1 >= self.sizes["random_iters"])
+            members, met = per_member(members, hparams, it, rebuild)
+            return (members, it + 1), met
+
+        (members, it), metrics = jax.lax.scan(body, (state.members, state.iteration), None,
+                                              length=cfg.iters_per_chunk)
+        env_steps = state.env_steps + cfg.iters_per_chunk * self.sizes["steps_per_iter"]
+        metrics["env_steps"] = (state.env_steps + self.sizes["steps_per_iter"]
+                                * (jnp.arange(cfg.iters_per_chunk, dtype=jnp.int32) + 1))
+        return RunState(members=members, iteration=it, env_steps=env_steps), metrics
+
+
+def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:
+    """Bind config and env into a :class:`Trainer` (validates the config first)."""
+    validate(cfg, env.horizon)
+    sizes = derived(cfg, env.horizon)
+    agent = make_agent(cfg.agent_kind, env.observation_size, env.action_size, env.action_low,
+                       env.action_high, hidden=cfg.hidden, gamma=cfg.gamma,
+                       actor_every=cfg.actor_every, target_every=cfg.target_every)
+    buffer = make_buffer(cfg.buffer_size, env.horizon, env.observation_size, env.action_size)
+    vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, cfg.vq_hidden)
+    baseline = make_baseline(env, agent, buffer, cfg.num_envs, sizes["updates_per_iter"],
+                             cfg.batch_size, sizes["random_iters"], cfg.her_future_cap)
+    return Trainer(cfg=cfg, env=env, agent=agent, buffer=buffer, vq=vq, baseline=baseline,
+                   sizes=sizes, n_members=n_members or cfg.seeds)

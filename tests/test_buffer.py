@@ -1,0 +1,143 @@
+"""Episode buffer and HER "future" relabelling (SPEC section 2, "HER")."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cqm_jax.buffer import make_buffer
+
+H, OBS, ACT = 20, 4, 2
+GOAL_RADIUS = 0.5
+STORED_GOAL_MARK = -7.0  # obs[..., 2] of every stored (non-relabelled) goal
+
+
+def reward_fn(achieved, goal):
+    """The env's test on the first two coordinates (x-y), 0 reached / -1 otherwise."""
+    d = jnp.linalg.norm(achieved[..., :2] - goal[..., :2], axis=-1)
+    return (d <= GOAL_RADIUS).astype(jnp.float32) - 1.0
+
+
+def episodes(first_id, n, key):
+    """n episodes whose obs encode (episode id, t) in coordinates 3 and 2, x-y a random walk."""
+    xy = jnp.cumsum(0.4 * jax.random.normal(key, (n, H + 1, 2)), axis=1)
+    t = jnp.broadcast_to(jnp.arange(H + 1, dtype=jnp.float32)[None, :, None], (n, H + 1, 1))
+    ep = jnp.broadcast_to((first_id + jnp.arange(n, dtype=jnp.float32))[:, None, None],
+                          (n, H + 1, 1))
+    obs = jnp.concatenate([xy, t, ep], axis=-1)
+    actions = jax.random.uniform(key, (n, H, ACT), minval=-1, maxval=1)
+    goals = jnp.concatenate([xy[:, :H] + 1.0, jnp.full((n, H, 1), STORED_GOAL_MARK),
+                             ep[:, :H]], axis=-1)
+    return obs, actions, goals
+
+
+@pytest.fixture(scope="module")
+def filled():
+    buf = make_buffer(capacity=8 * H + 5, horizon=H, obs_size=OBS, action_size=ACT)
+    state = buf.init()
+    obs, actions, goals = episodes(0, 6, jax.random.PRNGKey(0))
+    state = buf.add(state, obs, actions, goals)
+    return buf, state, (obs, actions, goals)
+
+
+def test_make_buffer_sizes_and_errors():
+    buf = make_buffer(capacity=2_500_000, horizon=150, obs_size=6, action_size=2)
+    assert buf.n_episodes == 16_666 and buf.capacity == 16_666 * 150
+    with pytest.raises(ValueError, match="capacity"):
+        make_buffer(capacity=10, horizon=20, obs_size=1, action_size=1)
+    with pytest.raises(ValueError, match="horizon"):
+        make_buffer(capacity=10, horizon=0, obs_size=1, action_size=1)
+    small = make_buffer(capacity=4 * H, horizon=H, obs_size=OBS, action_size=ACT)
+    with pytest.raises(ValueError, match="batch_size"):
+        small.sample_her(small.init(), jax.random.PRNGKey(0), 0, 0.5, reward_fn)
+    with pytest.raises(ValueError, match="n_episodes=4"):
+        small.add(small.init(), *episodes(0, 5, jax.random.PRNGKey(0)))
+
+
+def test_ring_overwrite_keeps_newest():
+    buf = make_buffer(capacity=3 * H, horizon=H, obs_size=OBS, action_size=ACT)
+    state = buf.init()
+    for first in (0, 2):  # episodes 0, 1 then 2, 3: 3 overwrites slot 0
+        state = buf.add(state, *episodes(first, 2, jax.random.PRNGKey(first)))
+    assert int(state.size) == 3 and int(state.insert_pos) == 1
+    np.testing.assert_array_equal(np.asarray(state.obs[:, 0, 3]), [3.0, 1.0, 2.0])
+    np.testing.assert_array_equal(np.asarray(state.goals[:, 5, 3]), [3.0, 1.0, 2.0])
+
+
+def test_samples_only_filled_episodes_and_transitions_match(filled):
+    buf, state, (obs, actions, goals) = filled
+    batch, ep, t, _, relabel = buf.sample_her_with_indices(
+        state, jax.random.PRNGKey(1), 4096, 0.0, reward_fn)
+    ep, t = np.asarray(ep), np.asarray(t)
+    assert ep.min() == 0 and ep.max() == 5 and t.min() == 0 and t.max() == H - 1
+    assert not np.any(np.asarray(relabel))
+    np.testing.assert_array_equal(batch.obs, np.asarray(obs)[ep, t])
+    np.testing.assert_array_equal(batch.next_obs, np.asarray(obs)[ep, t + 1])
+    np.testing.assert_array_equal(batch.action, np.asarray(actions)[ep, t])
+    np.testing.assert_array_equal(batch.goal, np.asarray(goals)[ep, t])
+
+
+@pytest.mark.parametrize("future_cap", [150, 5])
+def test_relabelled_goals_same_episode_strictly_future_within_cap(filled, future_cap):
+    buf, state, (obs, _, _) = filled
+    batch, ep, t, future_t, _ = buf.sample_her_with_indices(
+        state, jax.random.PRNGKey(2), 8192, 1.0, reward_fn, future_cap=future_cap)
+    goal, o = np.asarray(batch.goal), np.asarray(batch.obs)
+    # Same episode (id coordinate) and a later time index, read back from the stored episode.
+    np.testing.assert_array_equal(goal[:, 3], o[:, 3])
+    goal_t, obs_t = goal[:, 2], o[:, 2]
+    assert np.all(goal_t >= obs_t + 1)
+    assert np.all(goal_t <= np.minimum(obs_t + future_cap, H))
+    np.testing.assert_array_equal(goal_t, np.asarray(future_t))
+    np.testing.assert_array_equal(goal, np.asarray(obs)[np.asarray(ep), np.asarray(future_t)])
+    # The offset is uniform on 1..min(H - t, cap): check the transitions at t = 0.
+    at0 = np.asarray(t) == 0
+    offsets = goal_t[at0].astype(int)
+    span = min(H, future_cap)
+    counts = np.bincount(offsets, minlength=span + 1)[1:]
+    assert counts.size == span and np.all(counts > 0)
+    expected = at0.sum() / span
+    chi2 = np.sum((counts - expected) ** 2 / expected)
+    assert chi2 < span + 6 * np.sqrt(2 * span)  # ~6 sigma of a chi-square with span dof
+
+
+def test_rewards_match_env_test(filled):
+    buf, state, _ = filled
+    batch = buf.sample_her(state, jax.random.PRNGKey(3), 4096, 0.5, reward_fn)
+    d = np.linalg.norm(np.asarray(batch.next_obs)[:, :2] - np.asarray(batch.goal)[:, :2], axis=-1)
+    np.testing.assert_array_equal(np.asarray(batch.reward), np.where(d <= GOAL_RADIUS, 0.0, -1.0))
+    # Goal = next_obs happens (offset 1) and must give reward 0, so both values occur.
+    assert set(np.unique(batch.reward)) == {0.0, -1.0}
+
+
+def test_her_ratio_holds_statistically_and_may_be_traced(filled):
+    buf, state, _ = filled
+    n = 20_000
+    sample = jax.jit(lambda k, r: buf.sample_her(state, k, n, r, reward_fn))
+    for ratio in (0.0, 0.3, 0.8, 1.0):
+        batch = sample(jax.random.PRNGKey(4), jnp.float32(ratio))
+        relabelled = np.mean(np.asarray(batch.goal[:, 2]) != STORED_GOAL_MARK)
+        assert abs(relabelled - ratio) < 5 * np.sqrt(ratio * (1 - ratio) / n) + 1e-9, ratio
+
+
+def test_vmap_over_seeds_and_uint8_obs():
+    buf = make_buffer(capacity=4 * H, horizon=H, obs_size=OBS, action_size=ACT,
+                      obs_dtype=jnp.uint8)
+    n_seeds = 3
+    states = jax.vmap(lambda _: buf.init())(jnp.arange(n_seeds))
+    obs, actions, goals = episodes(0, 2, jax.random.PRNGKey(5))
+    obs_u8 = (jnp.abs(obs) * 10).astype(jnp.uint8)
+    goals_u8 = (jnp.abs(goals) * 10).astype(jnp.uint8)
+    seed_obs = jnp.stack([obs_u8 + i for i in range(n_seeds)])
+    states = jax.vmap(buf.add, in_axes=(0, 0, None, None))(states, seed_obs, actions, goals_u8)
+    assert states.obs.dtype == jnp.uint8 and states.obs.shape == (n_seeds, 4, H + 1, OBS)
+    u8_reward = lambda a, g: reward_fn(a.astype(jnp.float32), g.astype(jnp.float32))  # noqa
+    ratios = jnp.array([0.0, 0.5, 1.0])
+    batches = jax.vmap(lambda s, k, r: buf.sample_her(s, k, 64, r, u8_reward))(
+        states, jax.random.split(jax.random.PRNGKey(6), n_seeds), ratios)
+    assert batches.obs.dtype == jnp.uint8 and batches.obs.shape == (n_seeds, 64, OBS)
+    # Each seed samples its own buffer: the obs offset i identifies the seed's data.
+    ep = np.asarray(batches.obs[:, :, 3]).astype(int)
+    for i in range(n_seeds):
+        assert set(np.unique(ep[i]) - i) <= {0, 10}
+    assert np.all(np.asarray(batches.goal[0, :, 2]) == int(abs(STORED_GOAL_MARK) * 10))

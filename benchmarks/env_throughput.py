@@ -59,6 +59,7 @@ def time_jax(name: str, batch: int, steps: int, physics: bool, reps: int = 3) ->
 
 def _c_worker(args):
     name, n_steps, seed = args
+    os.environ["JAX_PLATFORMS"] = "cpu"  # the workers must not each grab the GPU's memory
     import mujoco
 
     import envs_mjx
@@ -115,6 +116,8 @@ def time_c(name: str, procs: int, n_steps: int) -> float:
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--max-log2", type=int, default=12, help="largest batch is 2**max_log2")
+    ap.add_argument("--physics-max-log2", type=int, default=18,
+                    help="largest batch for the MJX rows (memory: one mjx.Data per env)")
     ap.add_argument("--min-log2", type=int, default=0)
     ap.add_argument("--log2-stride", type=int, default=2)
     ap.add_argument("--steps", type=int, default=100, help="env steps per timed scan")
@@ -137,6 +140,8 @@ def main():
             batch = 2 ** lg
             steps = max(10, min(args.steps, 2 ** 22 // batch)) if batch > 1 else args.steps
             for physics in ([True] if args.no_kinematic else [True, False]):
+                if physics and lg > args.physics_max_log2:
+                    continue
                 rate = time_jax(name, batch, steps, physics)
                 impl = "jax+mjx" if physics else "jax kinematic only"
                 rows.append(dict(env=name, impl=impl, batch=batch, steps_per_s=rate))

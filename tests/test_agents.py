@@ -184,13 +184,18 @@ def test_actor_every_2_polyak_every_10_and_a_single_trace(kind):
 @pytest.mark.parametrize("kind", ["td3", "sac"])
 def test_seeds_under_vmap_differ_and_act_differently(kind):
     agent, _, _, _ = compiled(kind)
-    states = jax.jit(jax.vmap(agent.init))(jax.random.split(jax.random.PRNGKey(0), 4))
+    o, g = jnp.ones((5, OBS)), jnp.zeros((5, OBS))
+
+    @jax.jit
+    @jax.vmap
+    def init_and_act(key):
+        state = agent.init(key)
+        return state, agent.act(state, o, g, jax.random.PRNGKey(1), hparams(kind), False)
+
+    states, actions = init_and_act(jax.random.split(jax.random.PRNGKey(0), 4))
     kernels = states.critic_params["params"]["VmapMLP_0"]["Dense_0"]["kernel"]
     assert all(not np.allclose(kernels[0], kernels[i]) for i in range(1, 4))
-    o, g = jnp.ones((5, OBS)), jnp.zeros((5, OBS))
-    act = jax.jit(jax.vmap(lambda s: agent.act(s, o, g, jax.random.PRNGKey(1), hparams(kind),
-                                               False)))
-    actions = np.asarray(act(states))
+    actions = np.asarray(actions)
     assert actions.shape == (4, 5, ACT)
     assert all(not np.allclose(actions[0], actions[i]) for i in range(1, 4))
 

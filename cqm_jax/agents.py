@@ -12,7 +12,8 @@ gradient step, so the very first step sees raw inputs.
 Losses (B = batch, y clipped to [-1/(1-gamma), 0] since rewards are 0/-1 and there is no
 termination: every transition bootstraps):
 - TD3 (Fujimoto et al. 2018) critic: `y = r + gamma * min_i Q'_i(o', clip(pi'(o', g) + eps), g)`,
-  `eps = clip(N(0, policy_noise^2), +-noise_clip)` (in unit actions, i.e. scaled by a_max);
+  `eps = clip(N(0, policy_noise^2), +-noise_clip)` (in unit actions, i.e. scaled by a_max;
+  noise_clip 0.5 is TD3's default, the paper does not give one);
   `L_Q = sum_i mean_B (Q_i(o, g, a) - y)^2`.
   TD3 actor: `L_pi = -mean_B Q_1(o, g, pi(o, g)) + action_l2 * mean_{B,d} pi(o, g)^2`.
 - SAC (Haarnoja et al. 2018): `y = r + gamma * (min_i Q'_i(o', a', g) - alpha log pi(a'|o', g))`,
@@ -34,7 +35,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import chex
 import jax
@@ -43,8 +45,13 @@ import numpy as np
 import optax
 from flax import struct
 
-from cqm_jax.networks import (DeterministicActor, TanhGaussianActor, TwinCritic,
-                              normalise_action, unnormalise_action)
+from cqm_jax.networks import (
+    DeterministicActor,
+    TanhGaussianActor,
+    TwinCritic,
+    normalise_action,
+    unnormalise_action,
+)
 
 AGENT_KINDS = ("td3", "sac")
 _COMMON_HPARAMS = {"actor_lr": 1e-4, "critic_lr": 1e-3, "tau": 0.005}
@@ -263,7 +270,7 @@ class Agent:
         check_agent_hparams(self.kind, hparams)
         chex.assert_rank([batch.obs, batch.reward], [2, 1])
         k_critic, k_actor, k_graph = jax.random.split(key, 3)
-        norm = lambda x: self.normalise_obs(state.norm, x)  # noqa: E731
+        norm = lambda x: self.normalise_obs(state.norm, x)
         o, g, o2 = norm(batch.obs), norm(batch.goal), norm(batch.next_obs)
 
         # Critic.
@@ -287,7 +294,7 @@ class Agent:
             log_alpha, alpha_opt, al_loss = state.log_alpha, state.alpha_opt_state, 0.0
             if self.kind == "sac":
                 err = jax.lax.stop_gradient(logp - self.action_size)  # log pi + target_entropy
-                alpha_loss = lambda la: -jnp.mean(la * err)  # noqa: E731
+                alpha_loss = lambda la: -jnp.mean(la * err)
                 al_loss, grad = jax.value_and_grad(alpha_loss)(state.log_alpha)
                 log_alpha, alpha_opt = _adam_step(state.log_alpha, grad, state.alpha_opt_state,
                                                   hparams["alpha_lr"])
@@ -350,6 +357,10 @@ class Agent:
         minimum Q is the *larger* (pessimistic) distance. 1 + (1 - gamma) Q is floored at 1e-6
         (Q just above -1/(1-gamma)) so d is finite, at most log(1e-6)/log(gamma) (1375 steps
         at gamma 0.99), and d is clamped >= 0.
+
+        Convention: rewards are reward(o_{t+1}, g), so a goal first reached on the n-th step
+        earns n - 1 rewards of -1 and d reads n - 1 (the paper's derivation counts n); add 1
+        where a step count is wanted (e.g. a waypoint time budget).
         """
         lead = jnp.broadcast_shapes(obs_i.shape[:-1], obs_j.shape[:-1])
         o_i = jnp.broadcast_to(self.normalise_obs(state.norm, obs_i), lead + (self.obs_size,))

@@ -11,7 +11,8 @@ One iteration (paper Algorithm 1 with the curriculum lines removed), for E paral
    `hparams["her_ratio"]`, 0.8) and a graph-critic batch (`hparams["graph_her_ratio"]`, 1.0).
 
 The pieces (`rollout`, `update_steps`, `iteration`, `evaluate`) are methods of `Baseline` so that the
-CQM trainer can call them with its own goals.
+CQM trainer can call them with its own goals: `rollout` takes reset goals or ready env states
+(`init_state`) and a per-step goal callback (waypoints); `update_steps` is the gradient loop alone.
 
 Metrics of an episode (against the env's task goal `state.goal`, i.e. the final goal here):
 `success` = the last observation o_H reaches the goal (env.goal_reached), `success_any` = some
@@ -22,7 +23,8 @@ the E envs. `evaluate` reports the same for the deterministic policy (no noise, 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Optional
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -80,7 +82,7 @@ class Baseline:
                              env_steps=jnp.zeros((), jnp.int32))
 
     def rollout(self, agent_state: AgentState, key, hparams: dict, random_actions=False,
-                reset_goals=None, goal_fn: Optional[Callable] = None, goal_carry=None,
+                reset_goals=None, goal_fn: Callable | None = None, goal_carry=None,
                 explore: bool = True, init_state=None) -> Rollout:
         """Roll out `num_envs` fresh episodes of env.horizon steps in one `lax.scan`.
 
@@ -102,7 +104,7 @@ class Baseline:
         else:
             env_state = jax.vmap(env.reset)(reset_keys, reset_goals)
         if goal_fn is None:
-            goal_fn = lambda carry, obs, task_goal, t: (carry, task_goal)  # noqa: E731
+            goal_fn = lambda carry, obs, task_goal, t: (carry, task_goal)
         low = jnp.asarray(env.action_low, jnp.float32)
         high = jnp.asarray(env.action_high, jnp.float32)
 
@@ -123,7 +125,7 @@ class Baseline:
         (last, goal_carry), (obs, actions, goals, reached) = jax.lax.scan(
             _step, (env_state, goal_carry), xs)
         obs = jnp.concatenate([obs, last.obs[None]], axis=0)
-        time_major_to_env = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731
+        time_major_to_env = lambda x: jnp.swapaxes(x, 0, 1)
         return Rollout(obs=time_major_to_env(obs), actions=time_major_to_env(actions),
                        goals=time_major_to_env(goals), task_goal=env_state.goal,
                        reached=time_major_to_env(reached), goal_carry=goal_carry)

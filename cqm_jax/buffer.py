@@ -24,7 +24,7 @@ and dtype contracts at trace time as flashbax does.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import chex
 import jax

@@ -15,7 +15,7 @@ space) and works on any number of leading batch dimensions: `nn.Dense` acts on t
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import distrax
 import flax.linen as nn

@@ -51,7 +51,7 @@ def hand_batch(key, reward=None):
                  goal=jax.random.uniform(ks[3], (B, OBS), minval=-2, maxval=2), reward=rew)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def compiled(kind):
     """One agent per kind (gamma 0.9, SAC alpha 0.5) and its jitted functions, shared by the
     tests so each compiles once; `update` asserts it is traced only once in this module."""
@@ -86,7 +86,7 @@ def test_bad_arguments_raise_value_error_naming_field():
 
 # ---- hand-computed losses ------------------------------------------------------------------------
 def test_td3_losses_match_hand_computation():
-    agent, init, update, _ = compiled("td3")
+    _, init, update, _ = compiled("td3")
     state = init(jax.random.PRNGKey(0))
     # Large rewards' clipping needs both ends: r = +5 forces y to 0, r = -50 forces y to -10.
     reward = jnp.concatenate([jnp.full(4, 5.0), jnp.full(4, -50.0), -jnp.ones(8)])
@@ -157,9 +157,9 @@ def test_sac_losses_match_hand_computation():
 # ---- schedules -----------------------------------------------------------------------------------
 @pytest.mark.parametrize("kind", ["td3", "sac"])
 def test_actor_every_2_polyak_every_10_and_a_single_trace(kind):
-    agent, init, update, _ = compiled(kind)
+    _, init, update, _ = compiled(kind)
     state = init(jax.random.PRNGKey(0))
-    flat = lambda p: np.concatenate([np.ravel(x) for x in jax.tree.leaves(p)])  # noqa: E731
+    flat = lambda p: np.concatenate([np.ravel(x) for x in jax.tree.leaves(p)])
     for step in range(12):  # new counters, keys and traced hparam values: no retrace
         hp = hparams(kind, actor_lr=1e-4 * (1 + step % 3), critic_lr=1e-3 * (1 + step % 2))
         new, m = update(state, hand_batch(jax.random.PRNGKey(100 + step)),
@@ -222,7 +222,7 @@ def test_td3_exploration_bounds_noise_and_random_share():
 
 
 def test_sac_explore_samples_and_mean_is_deterministic():
-    agent, init, _, act = compiled("sac")
+    _, init, _, act = compiled("sac")
     state = init(jax.random.PRNGKey(0))
     o, g = jnp.zeros((2000, OBS)), jnp.ones((2000, OBS))
     hp = hparams("sac")

@@ -62,7 +62,7 @@ def toy_baseline(**kw):
     env = ToyPointEnv()
     agent = make_agent("td3", 2, 2, env.action_low, env.action_high, hidden=(16, 16))
     buffer = make_buffer(10 * env.horizon, env.horizon, 2, 2)
-    args = dict(num_envs=E, updates_per_iter=3, batch_size=32, random_iterations=2)
+    args = {"num_envs": E, "updates_per_iter": 3, "batch_size": 32, "random_iterations": 2}
     return make_baseline(env, agent, buffer, **{**args, **kw})
 
 

@@ -131,7 +131,7 @@ def test_vmap_over_seeds_and_uint8_obs():
     seed_obs = jnp.stack([obs_u8 + i for i in range(n_seeds)])
     states = jax.vmap(buf.add, in_axes=(0, 0, None, None))(states, seed_obs, actions, goals_u8)
     assert states.obs.dtype == jnp.uint8 and states.obs.shape == (n_seeds, 4, H + 1, OBS)
-    u8_reward = lambda a, g: reward_fn(a.astype(jnp.float32), g.astype(jnp.float32))  # noqa
+    u8_reward = lambda a, g: reward_fn(a.astype(jnp.float32), g.astype(jnp.float32))
     ratios = jnp.array([0.0, 0.5, 1.0])
     batches = jax.vmap(lambda s, k, r: buf.sample_her(s, k, 64, r, u8_reward))(
         states, jax.random.split(jax.random.PRNGKey(6), n_seeds), ratios)

@@ -26,8 +26,10 @@ class CheckpointError(ValueError):
 def _manager(ckpt_dir: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
     opts = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True,
                                         enable_async_checkpointing=False)
-    return ocp.CheckpointManager(os.path.abspath(ckpt_dir), options=opts,
-                                 item_names=("state", "progress"))
+    return ocp.CheckpointManager(
+        os.path.abspath(ckpt_dir), options=opts,
+        item_handlers={"state": ocp.StandardCheckpointHandler(),
+                       "progress": ocp.JsonCheckpointHandler()})
 
 
 def save(ckpt_dir: str, step: int, state, progress: dict) -> None:
@@ -47,8 +49,9 @@ def latest_step(ckpt_dir: str) -> int | None:
         return mgr.latest_step()
 
 
-def restore(ckpt_dir: str, abstract_state, step: int | None = None):
-    """Restore ``(state, progress)`` into the structure of ``abstract_state``.
+def restore(ckpt_dir: str, abstract_state, step: int | None = None, shardings=None):
+    """Restore ``(state, progress)`` into the structure of ``abstract_state``, placed with
+    ``shardings`` (a matching tree of ``jax.sharding.Sharding``; default: the first device).
 
     Raises :class:`CheckpointError` (a ``ValueError``) when there is no checkpoint, when it is
     unreadable or when its tree, shapes or dtypes do not match.
@@ -56,7 +59,10 @@ def restore(ckpt_dir: str, abstract_state, step: int | None = None):
     step = latest_step(ckpt_dir) if step is None else step
     if step is None:
         raise CheckpointError(f"resume: no checkpoint found in {ckpt_dir}")
-    target = jax.tree.map(_abstract_raw, abstract_state)
+    if shardings is None:
+        shardings = jax.tree.map(lambda _: jax.sharding.SingleDeviceSharding(jax.devices()[0]),
+                                 abstract_state)
+    target = jax.tree.map(_abstract_raw, abstract_state, shardings)
     try:
         with _manager(ckpt_dir) as mgr:
             meta = mgr.item_metadata(step)
@@ -78,8 +84,8 @@ def _check_structure(meta_tree, target) -> None:
     except Exception as e:
         raise CheckpointError(f"resume: unreadable checkpoint metadata ({e})") from None
     flat_target = jax.tree_util.tree_flatten_with_path(target)[0]
-    meta = {jax.tree_util.keystr(p): v for p, v in flat_meta}
-    want = {jax.tree_util.keystr(p): v for p, v in flat_target}
+    meta = {_path_str(p): v for p, v in flat_meta}
+    want = {_path_str(p): v for p, v in flat_target}
     missing, extra = sorted(set(want) - set(meta)), sorted(set(meta) - set(want))
     if missing or extra:
         raise CheckpointError(f"resume: checkpoint structure differs from this config's state: "
@@ -96,6 +102,19 @@ def _check_structure(meta_tree, target) -> None:
                                   f"{w.dtype} expected")
 
 
+def _path_str(path) -> str:
+    """A tree path as ``a/b/0``, the same for dataclass attributes and orbax's dict keys."""
+    parts = []
+    for k in path:
+        for attr in ("name", "key", "idx"):
+            if hasattr(k, attr):
+                parts.append(str(getattr(k, attr)))
+                break
+        else:
+            parts.append(str(k))
+    return "/".join(parts)
+
+
 def _is_key(x) -> bool:
     return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
 
@@ -104,10 +123,11 @@ def _to_raw(x):
     return jax.random.key_data(x) if _is_key(x) else x
 
 
-def _abstract_raw(x):
+def _abstract_raw(x, sharding):
     if _is_key(x):
-        return jax.eval_shape(jax.random.key_data, x)
-    return jax.ShapeDtypeStruct(x.shape, x.dtype)
+        raw = jax.eval_shape(jax.random.key_data, x)
+        return jax.ShapeDtypeStruct(raw.shape, raw.dtype, sharding=sharding)
+    return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding)
 
 
 def _from_raw(raw, like):

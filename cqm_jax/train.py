@@ -24,6 +24,7 @@ import numpy as np
 import envs_mjx
 from cqm_jax import checkpoint as ckpt
 from cqm_jax import config as config_lib
+from cqm_jax import sharding
 from cqm_jax.config import TRACED, Config
 from cqm_jax.trainer import hparams_from_config, make_train
 
@@ -173,10 +174,10 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
     key = jax.random.key(cfg.seed)
 
     t0 = time.perf_counter()
-    chunk_fn = jax.jit(trainer.train_chunk, donate_argnums=0)
+    init_fn, chunk_fn, hp, state_sh, mesh = sharding.shard_train(trainer, key, hp)
     if resume:
         abstract = jax.eval_shape(trainer.init, key)
-        state, prog = ckpt.restore(ckpt_dir, abstract)
+        state, prog = ckpt.restore(ckpt_dir, abstract, shardings=state_sh)
         start = int(prog["chunk"])
         rows_done = int(prog["rows"])
         with open(metrics_path) if os.path.exists(metrics_path) else open(os.devnull) as f:
@@ -185,7 +186,7 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
             f.writelines(kept)
         rows_all = [json.loads(line) for line in kept]
     else:
-        state = jax.jit(trainer.init)(key)
+        state = init_fn(key)
         start, rows_all = 0, []
         open(metrics_path, "w").close()
         ckpt.write_json_atomic(os.path.join(run_dir, "config.json"),
@@ -195,7 +196,8 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
     compile_s = time.perf_counter() - t0
     print(f"[cqm] {cfg.env}: {len(labels)} member(s), {sizes['n_chunks']} chunks of "
           f"{cfg.iters_per_chunk} iterations x {sizes['steps_per_iter']} env steps; "
-          f"{sizes['updates_per_iter']} updates/iter; compile {compile_s:.1f}s", flush=True)
+          f"{sizes['updates_per_iter']} updates/iter; {mesh.devices.size} device(s); "
+          f"compile {compile_s:.1f}s", flush=True)
 
     writer = None
     try:

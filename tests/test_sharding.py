@@ -1,0 +1,68 @@
+"""Members sharded over several (fake CPU) devices train exactly as on one device.
+
+Runs in a subprocess with ``--xla_force_host_platform_device_count=2`` (the flag must be set
+before JAX starts): the tiny config with 2 seeds, 2 chunks on a 2-device mesh, checkpointed and
+resumed, against the same run on 1 device, in one process (the flag must be set before JAX starts).
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+SCRIPT = textwrap.dedent("""
+    import json, sys, os
+    import jax, numpy as np
+    from cqm_jax import config, train, checkpoint, sharding
+    from cqm_jax.trainer import make_train
+    import envs_mjx
+    out = sys.argv[1]
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    cfg = config.load_preset("tiny").replace(seeds=2)
+    env = envs_mjx.make(cfg.env)
+    tr = make_train(cfg, env)
+    labels, hp = train.members_of(cfg, {})
+    key = jax.random.key(cfg.seed)
+    res = {"n_devices": len(jax.devices())}
+    for n_dev in (2, 1):
+        init_fn, chunk_fn, hp_d, state_sh, mesh = sharding.shard_train(tr, key, hp, jax.devices()[:n_dev])
+        state = init_fn(key)
+        state, _ = chunk_fn(state, hp_d)
+        if n_dev == 2:  # sharded save and restore in between
+            checkpoint.save(out + "/ckpt", 1, state, {"chunk": 1, "rows": 0})
+            state, _ = checkpoint.restore(out + "/ckpt", jax.eval_shape(tr.init, key), shardings=state_sh)
+        state, met = chunk_fn(state, hp_d)
+        leaf = state.members.agent.critic_params
+        devs = {d.id for x in jax.tree.leaves(leaf) for d in x.sharding.device_set}
+        res[n_dev] = {"mesh": int(mesh.devices.size), "state_devices": sorted(devs),
+           "q_mean": np.asarray(met["q_mean"]).tolist(),
+           "critic_sum": float(sum(np.asarray(x, np.float64).sum() for x in jax.tree.leaves(leaf))),
+           "success": np.asarray(met["train_success_any"]).tolist()}
+    json.dump(res, open(out + "/res.json", "w"))
+""")
+
+
+def _run(tmp_path):
+    out = tmp_path
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+           "JAX_PLATFORMS": "cpu"}
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(out)], env=env,
+                          cwd=root, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads((out / "res.json").read_text())
+
+
+def test_two_devices_match_one(tmp_path):
+    res = _run(tmp_path)
+    two, one = res["2"], res["1"]
+    assert res["n_devices"] == 2 and two["mesh"] == 2
+    assert two["state_devices"] == [0, 1]  # the member axis really is split
+    assert one["mesh"] == 1 and one["state_devices"] == [0]
+    # no communication between members: the partitioned program computes the same numbers
+    assert abs(two["critic_sum"] - one["critic_sum"]) <= 1e-4 * max(1.0, abs(one["critic_sum"]))
+    assert two["q_mean"] == one["q_mean"] or all(
+        abs(a - b) < 1e-4 for ra, rb in zip(two["q_mean"], one["q_mean"]) for a, b in zip(ra, rb))
+    assert two["success"] == one["success"]

@@ -5,15 +5,15 @@ env: PointNMaze
 env_steps: 48000
 num_envs: 8
 iters_per_chunk: 5
-hidden: [64, 64]
+hidden: [128, 128]
 batch_size: 256
 buffer_size: 120000
-updates_per_step: 0.25
+updates_per_step: 1.0
 num_codes: 32
 code_dim: 16
 vq_hidden: [64, 64]
 vq_batch_size: 256
-vq_updates_per_step: 0.05
+vq_updates_per_step: 0.1
 max_waypoints: 12
 top_k: 10
 kde_samples: 1000

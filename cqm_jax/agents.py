@@ -6,8 +6,9 @@ float32 `hparams` dict (sweeps) with no retrace. Static: shapes, gamma, the upda
 
 All learning happens in the *normalised* action space [-1, 1]^d (`a_unit`); `act` returns actions
 in [low, high]. Observations and goals go through one running mean/std normaliser (ours, as in
-HER's baselines: (x - mean) / max(std, 1e-2), clipped to +-5), updated from each batch after the
-gradient step, so the very first step sees raw inputs.
+HER's baselines: (x - mean) / max(std, 1e-2), clipped to +-5), updated from each batch's `obs`
+after the gradient step; it starts at mean 0, std 1, so the first step sees the raw inputs
+(clipped to +-5). `normalize_obs=False` turns it off.
 
 Losses (B = batch, y clipped to [-1/(1-gamma), 0] since rewards are 0/-1 and there is no
 termination: every transition bootstraps):
@@ -28,7 +29,8 @@ termination: every transition bootstraps):
 Schedule per `update` call (one gradient step): critic and graph critic every step; actor (and
 SAC's temperature) when `step % actor_every == 0` (`lax.cond`); Polyak targets
 `theta' <- (1 - tau) theta' + tau theta` for actor, critic and graph critic when
-`step % target_every == 0` (masked with `jnp.where`).
+`step % target_every == 0` (masked with `jnp.where`). Under `vmap` over seeds the step counter
+is batched, so XLA runs the actor branch every step and selects (same result, ~10% more work).
 """
 
 from __future__ import annotations

@@ -81,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
                     help=f"vmap a traced hyperparameter over values; one of {list(TRACED)}")
     ap.add_argument("--no-progress", action="store_true", help="plain log lines, no progress bar")
+    ap.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                    help="stop (with a checkpoint) after the chunk that passes this wall time")
     for f in dataclasses.fields(Config):
         flag = "--" + f.name.replace("_", "-")
         ap.add_argument(flag, dest=f.name, default=None,
@@ -160,8 +162,9 @@ def _rows_of(metrics: dict, labels: list[str]) -> list[dict]:
 
 
 def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_bar: bool = True,
-        max_chunks: int | None = None) -> dict:
-    """Train; returns a summary dict. ``max_chunks`` stops early (tests) with a checkpoint."""
+        max_chunks: int | None = None, time_limit: float | None = None) -> dict:
+    """Train; returns a summary dict. ``max_chunks`` (tests) or ``time_limit`` (seconds of wall
+    time, compile included) stop early, with a checkpoint; ``--resume`` continues."""
     from cqm_jax import plots
     env = envs_mjx.make(cfg.env)
     config_lib.validate(cfg, env.horizon)
@@ -242,11 +245,15 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
             else:
                 print(f"[cqm] chunk {chunk + 1}/{sizes['n_chunks']} steps {last['env_steps']:,} "
                       + " ".join(f"{k}={v}" for k, v in post.items()), flush=True)
-            done = chunk + 1 == last_chunk
+            out_of_time = time_limit is not None and time.perf_counter() - t0 > time_limit
+            done = chunk + 1 == last_chunk or out_of_time
             if (chunk + 1) % cfg.plot_every == 0 or done or interrupt.flag:
                 _draw(plots, trainer, state, rows_all, labels, run_dir)
             if (chunk + 1) % cfg.checkpoint_every == 0 or done or interrupt.flag:
                 ckpt.save(ckpt_dir, chunk + 1, state, {"chunk": chunk + 1, "rows": len(rows_all)})
+            if out_of_time:
+                print(f"[cqm] time limit reached after chunk {chunk + 1}", flush=True)
+                break
             if interrupt.flag:
                 print(f"[cqm] checkpoint written at chunk {chunk + 1}; resume with "
                       f"--resume {run_dir}", flush=True)
@@ -296,7 +303,8 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    summary = run(cfg, run_dir, sweeps, resume=bool(args.resume), progress_bar=not args.no_progress)
+    summary = run(cfg, run_dir, sweeps, resume=bool(args.resume), progress_bar=not args.no_progress,
+                  time_limit=args.time_limit)
     return 130 if summary["interrupted"] else 0
 
 

@@ -157,6 +157,9 @@ class Trainer:
         """Steps 2-3: plan from each env's o_0 to its goal (``state0.goal``), follow waypoints."""
         env, n = self.env, self.cfg.num_envs
         plan = self._plan(m, state0.obs, state0.goal)
+        # TemporalDist counts a goal first reached on step n as n - 1 (rewards are r(o_{t+1}, g)),
+        # so a waypoint's step budget is its distance + 1.
+        plan = plan.replace(budgets=plan.budgets + 1.0)
 
         def goal_fn(wp, obs, _task_goal, _t):
             return jax.vmap(wp_lib.advance_waypoint, (0, 0, 0, None))(wp, obs, plan, env.goal_reached)

@@ -29,16 +29,7 @@ import numpy as np
 import optax
 from flax import struct
 
-
-class MLP(nn.Module):
-    hidden: Sequence[int]
-    out: int
-
-    @nn.compact
-    def __call__(self, x):
-        for h in self.hidden:
-            x = nn.relu(nn.Dense(h)(x))
-        return nn.Dense(self.out)(x)
+from cqm_jax.networks import MLP
 
 
 class ConvEncoder(nn.Module):

@@ -56,6 +56,7 @@ from flax import struct
 from mujoco import mjx
 
 from envs_mjx import maze as maze_lib
+from envs_mjx.task import XYGoalTask
 
 GEAR = 30.0
 TORSO_Z = 0.75
@@ -189,7 +190,7 @@ class State:
     info: dict[str, Any] = struct.field(default_factory=dict)
 
 
-class AntMazeEnv:
+class AntMazeEnv(XYGoalTask):
     """An ant maze env; pure ``reset``/``step`` (jit- and vmap-able).
 
     Physics options (``solver``, ``iterations``, ``ls_iterations``, ``integrator``, ``cone``,
@@ -254,26 +255,6 @@ class AntMazeEnv:
         """This env's XML, or with ``full_walls`` the brute-force model in which every wall cell
         collides with the ant (for MuJoCo C references; see the module doc)."""
         return ant_maze_xml(self.spec, full_walls=full_walls, **self.physics_options)
-
-    # ----------------------------------------------------------------- goals and reward
-    @staticmethod
-    def xy(obs: jax.Array) -> jax.Array:
-        """The torso's x-y in observations (..., 29) -> (..., 2)."""
-        return obs[..., :2]
-
-    def goal_reached(self, achieved: jax.Array, goal: jax.Array) -> jax.Array:
-        """True where the x-y parts lie within the success radius (batched)."""
-        d = jnp.linalg.norm(self.xy(achieved) - self.xy(goal), axis=-1)
-        return d <= self.goal_radius
-
-    def reward(self, achieved: jax.Array, goal: jax.Array) -> jax.Array:
-        """0 where the goal is reached, -1 otherwise (batched)."""
-        return self.goal_reached(achieved, goal).astype(jnp.float32) - 1.0
-
-    @staticmethod
-    def goal_noise_xy(goal: jax.Array, noise_xy: jax.Array) -> jax.Array:
-        """Add an x-y offset to a goal observation (curriculum noise)."""
-        return goal.at[..., :2].add(noise_xy)
 
     # ----------------------------------------------------------------- dynamics
     def local_walls(self, xy: jax.Array) -> jax.Array:

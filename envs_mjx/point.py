@@ -27,6 +27,7 @@ from flax import struct
 from mujoco import mjx
 
 from envs_mjx import maze as maze_lib
+from envs_mjx.task import XYGoalTask
 
 AGENT_RADIUS = 0.4  # collision radius of the wall rule
 RESTITUTION = 0.8
@@ -127,7 +128,7 @@ def wall_rule(p0: jax.Array, p1: jax.Array, segs: jax.Array,
     return jnp.where(any_hit, bounced, p1)
 
 
-class PointMazeEnv:
+class PointMazeEnv(XYGoalTask):
     """A point-agent maze env; pure ``reset``/``step`` (jit- and vmap-able).
 
     ``action_mode`` is ``"heading"`` (a0 forward in [-1, 1], a1 turn in [-0.25, 0.25]) or
@@ -172,26 +173,6 @@ class PointMazeEnv:
         self.mj_model.opt.iterations = solver_iterations
         self.mj_model.opt.ls_iterations = ls_iterations
         self.mjx_model = mjx.put_model(self.mj_model)
-
-    # ----------------------------------------------------------------- goals and reward
-    @staticmethod
-    def xy(obs: jax.Array) -> jax.Array:
-        """The x-y part of observations (..., 6) -> (..., 2); for metrics and the success test."""
-        return obs[..., :2]
-
-    def goal_reached(self, achieved: jax.Array, goal: jax.Array) -> jax.Array:
-        """True where the x-y parts lie within the success radius (batched)."""
-        d = jnp.linalg.norm(self.xy(achieved) - self.xy(goal), axis=-1)
-        return d <= self.goal_radius
-
-    def reward(self, achieved: jax.Array, goal: jax.Array) -> jax.Array:
-        """0 where the goal is reached, -1 otherwise (batched)."""
-        return self.goal_reached(achieved, goal).astype(jnp.float32) - 1.0
-
-    @staticmethod
-    def goal_noise_xy(goal: jax.Array, noise_xy: jax.Array) -> jax.Array:
-        """Add an x-y offset to a goal observation (curriculum noise)."""
-        return goal.at[..., :2].add(noise_xy)
 
     # ----------------------------------------------------------------- dynamics
     def _physics_step(self, qpos: jax.Array, qvel: jax.Array):

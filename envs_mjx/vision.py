@@ -34,6 +34,7 @@ import numpy as np
 from flax import struct
 
 from envs_mjx import point as point_lib
+from envs_mjx.task import XYGoalTask
 from envs_mjx import render as render_lib
 
 
@@ -83,7 +84,7 @@ def _with_camera(xml: str, camera: render_lib.Camera) -> str:
     return xml.replace(anchor, cam + "\n      " + anchor, 1)
 
 
-class VisionPointMazeEnv:
+class VisionPointMazeEnv(XYGoalTask):
     """A point maze seen through a 64x64 camera; pure ``reset``/``step`` (jit- and vmap-able).
 
     ``camera`` is ``"ego"`` (on the agent, along its heading; ``fov_deg``, ``tilt_deg``,
@@ -132,17 +133,7 @@ class VisionPointMazeEnv:
         self.horizon, self.goal_radius = self.inner.horizon, self.inner.goal_radius
         self.final_goals = self.inner.final_goals  # (n_goals, 6) states
 
-    # ----------------------------------------------------------------- goals on states
-    xy = staticmethod(point_lib.PointMazeEnv.xy)
-    goal_noise_xy = staticmethod(point_lib.PointMazeEnv.goal_noise_xy)
-
-    def goal_reached(self, achieved: jax.Array, goal: jax.Array) -> jax.Array:
-        """True where the x-y parts of the underlying states (..., 6) lie within the radius."""
-        return self.inner.goal_reached(achieved, goal)
-
-    def reward(self, achieved: jax.Array, goal: jax.Array) -> jax.Array:
-        """0 where the goal state is reached, -1 otherwise (batched, on 6-d states)."""
-        return self.inner.reward(achieved, goal)
+    # goals, success test and reward act on the underlying 6-d states (XYGoalTask)
 
     # ----------------------------------------------------------------- images
     def render_state(self, state_obs: jax.Array) -> jax.Array:

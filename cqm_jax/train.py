@@ -72,7 +72,7 @@ FIELD_HELP = {
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="python -m cqm_jax.train", description=__doc__,
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter, allow_abbrev=False)
     ap.add_argument("--preset", default="default",
                     help=f"a configs/*.yaml name or a YAML path; presets: {config_lib.preset_names()}")
     ap.add_argument("--run-dir", default=None, help="output directory (default runs/<env>-<time>)")
@@ -215,7 +215,7 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
         bar = tqdm(total=total, initial=start * cfg.iters_per_chunk * sizes["steps_per_iter"],
                    unit="step", unit_scale=True, dynamic_ncols=True, file=sys.stdout)
     interrupt = _Interrupt()
-    run_s, chunk = 0.0, start
+    run_s, chunk = 0.0, start - 1  # chunk: the last one done (none yet)
     last_chunk = sizes["n_chunks"] if max_chunks is None else min(sizes["n_chunks"], start + max_chunks)
     try:
         for chunk in range(start, last_chunk):

@@ -1,0 +1,429 @@
+"""The CQM trainer end to end on the tiny config: a two-chunk run through ``train.run``, seeds,
+determinism, resume, a single trace, config validation and checkpoint refusal.
+
+Every compiled run here uses one config (``configs/tiny.yaml`` with two seeds) and, through the
+``shared_jit`` fixture, one ``Trainer`` and one set of jitted functions, as one long-lived process
+would: after the first ``train.run`` the others neither re-trace (~30 s each on a loaded 2-core
+CPU) nor compile. Sharing also keeps the persistent compilation cache (``conftest.py``) useful:
+its key hashes the lowered module, whose private function names depend on what the process
+traced before, so a re-lowered program can miss the cache and compile again (~100 s).
+Validation tests stub out ``make_train``: they prove that the error comes before anything is
+built or compiled.
+"""
+
+import json
+import math
+import os
+import shutil
+
+import chex
+import jax
+import numpy as np
+import pytest
+
+import envs_mjx
+from cqm_jax import checkpoint as ckpt
+from cqm_jax import config as config_lib
+from cqm_jax import sharding, train
+from cqm_jax.trainer import make_train
+
+CFG = config_lib.load_preset("tiny").replace(seeds=2)
+LABELS = ["seed0", "seed1"]
+
+
+# ---- helpers -----------------------------------------------------------------------------------
+def _raw(x):
+    x = jax.random.key_data(x) if ckpt._is_key(x) else x
+    return np.asarray(x)
+
+
+def assert_same_state(a, b):
+    """Bitwise equality of two RunStates, leaf by leaf (PRNG keys through their raw data)."""
+    fa, ta = jax.tree_util.tree_flatten_with_path(a)
+    fb, tb = jax.tree_util.tree_flatten_with_path(b)
+    assert ta == tb, "state trees differ"
+    for (path, x), (_, y) in zip(fa, fb):
+        x, y = _raw(x), _raw(y)
+        where = jax.tree_util.keystr(path)
+        assert x.dtype == y.dtype and x.shape == y.shape, where
+        assert x.tobytes() == y.tobytes(), f"{where} differs"
+
+
+def metrics_lines(run_dir):
+    with open(os.path.join(run_dir, "metrics.jsonl")) as f:
+        return f.read().splitlines()
+
+
+def garble(path):
+    """Overwrite a file with the same number of bytes of noise."""
+    n = os.path.getsize(path)
+    with open(path, "wb") as f:
+        f.write(np.random.default_rng(0).integers(0, 256, max(n, 64), np.uint8).tobytes())
+
+
+# ---- shared runs -------------------------------------------------------------------------------
+_TRAINERS, _JITTED = {}, {}
+_shard_train = sharding.shard_train
+
+
+def shared_make_train(cfg, env, n_members=None):
+    """``make_train``, one Trainer per (config, member count) for the whole module."""
+    key = (cfg, n_members or cfg.seeds)
+    if key not in _TRAINERS:
+        _TRAINERS[key] = make_train(cfg, env, n_members)
+    return _TRAINERS[key]
+
+
+def shared_shard_train(trainer, key, hparams, devices=None):
+    """``sharding.shard_train``, built once per trainer; ``hparams`` placed like the first ones."""
+    if id(trainer) not in _JITTED:
+        _JITTED[id(trainer)] = (trainer, _shard_train(trainer, key, hparams, devices))
+    init_fn, chunk_fn, hp, state_sh, mesh = _JITTED[id(trainer)][1]
+    hparams = jax.device_put(hparams, jax.tree.map(lambda x: x.sharding, hp))
+    return init_fn, chunk_fn, hparams, state_sh, mesh
+
+
+@pytest.fixture(scope="module", autouse=True)
+def shared_jit():
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train, "make_train", shared_make_train)
+        mp.setattr(sharding, "shard_train", shared_shard_train)
+        yield
+
+
+@pytest.fixture(scope="module")
+def env():
+    return envs_mjx.make(CFG.env)
+
+
+@pytest.fixture(scope="module")
+def trainer(env):
+    return shared_make_train(CFG, env, len(LABELS))
+
+
+@pytest.fixture(scope="module")
+def restore(trainer):
+    """``restore(run_dir, step=None) -> (RunState, progress)`` from a run's checkpoints."""
+    abstract = jax.eval_shape(trainer.init, jax.random.key(CFG.seed))
+    return lambda run_dir, step=None: ckpt.restore(os.path.join(run_dir, "checkpoints"),
+                                                   abstract, step)
+
+
+@pytest.fixture(scope="module")
+def run_a(tmp_path_factory):
+    """The uninterrupted reference run: two chunks through the CLI's host loop."""
+    run_dir = str(tmp_path_factory.mktemp("run_a"))
+    summary = train.run(CFG, run_dir, {}, progress_bar=False)
+    return run_dir, summary
+
+
+@pytest.fixture(scope="module")
+def run_b(tmp_path_factory):
+    """The same run again, from the same seed."""
+    run_dir = str(tmp_path_factory.mktemp("run_b"))
+    return run_dir, train.run(CFG, run_dir, {}, progress_bar=False)
+
+
+# ---- 1. end to end -----------------------------------------------------------------------------
+def test_tiny_run_end_to_end(run_a, env):
+    run_dir, summary = run_a
+    sizes = config_lib.derived(CFG, env.horizon)
+    assert sizes["n_chunks"] == 2
+    assert summary["chunks_done"] == 2 and not summary["interrupted"]
+    assert summary["members"] == LABELS
+    assert summary["env_steps"] == CFG.iters_per_chunk * 2 * sizes["steps_per_iter"]
+
+    rows = [json.loads(line) for line in metrics_lines(run_dir)]
+    assert len(rows) == sizes["n_chunks"] * CFG.iters_per_chunk
+    assert [r["env_steps"] for r in rows] == [sizes["steps_per_iter"] * (i + 1)
+                                              for i in range(len(rows))]
+    for r in rows:
+        for k, v in r.items():
+            if k in ("env_steps", "kl"):  # kl is inf until the first graph rebuild
+                continue
+            assert len(v) == len(LABELS), k
+            assert all(math.isfinite(x) for x in v), (k, r["env_steps"], v)
+    assert rows[0]["random_phase"] == [1.0, 1.0]
+    # graph_every=2: the world model was rebuilt, so the graph has nodes and alpha a finite KL.
+    assert all(n > 0 for n in rows[-1]["graph_nodes"])
+    assert all(math.isfinite(x) for x in rows[-1]["kl"])
+    for k in ("success_any", "alpha", "critic_loss", "vq_loss", "graph_critic_loss"):
+        assert k in rows[0]
+
+    with open(os.path.join(run_dir, "config.json")) as f:
+        saved = json.load(f)
+    assert config_lib.from_dict(saved["config"]) == CFG
+    assert saved["members"] == LABELS and saved["sweeps"] == {}
+    for png in ("curves.png", "graph.png"):
+        with open(os.path.join(run_dir, png), "rb") as f:
+            assert f.read(8) == b"\x89PNG\r\n\x1a\n", png
+    assert ckpt.latest_step(os.path.join(run_dir, "checkpoints")) == sizes["n_chunks"]
+    assert os.path.isdir(os.path.join(run_dir, "checkpoints", str(sizes["n_chunks"]), "state"))
+
+
+# ---- 2. seeds ----------------------------------------------------------------------------------
+def test_vmapped_seeds_differ(run_a, restore, trainer):
+    run_dir, _ = run_a
+    state, _ = restore(run_dir)
+    m = state.members
+    for name, tree in (("actor params", m.agent.actor_params), ("critic params", m.agent.critic_params),
+                       ("vq params", m.vq), ("rl buffer", m.buffer.obs)):
+        leaves = [np.asarray(x) for x in jax.tree.leaves(tree)
+                  if not jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)]
+        assert any(not np.array_equal(x[0], x[1]) for x in leaves), f"{name} equal across seeds"
+    rows = [json.loads(line) for line in metrics_lines(run_dir)]
+    assert any(r["critic_loss"][0] != r["critic_loss"][1] for r in rows)
+    # A different root seed gives different members too.
+    init = jax.jit(trainer.init)
+    a0, a1 = (jax.tree.leaves(init(jax.random.key(k)).members.agent.actor_params) for k in (0, 1))
+    assert any(not np.array_equal(x, y) for x, y in zip(a0, a1))
+
+
+# ---- 3. determinism ----------------------------------------------------------------------------
+def test_same_seed_twice_is_identical(run_a, run_b, restore):
+    """Two runs from the same seed: bitwise the same states (every checkpoint) and metrics."""
+    (dir_a, sum_a), (dir_b, sum_b) = run_a, run_b
+    assert metrics_lines(dir_a) == metrics_lines(dir_b)
+    for step in (1, 2):
+        (state_a, prog_a), (state_b, prog_b) = restore(dir_a, step), restore(dir_b, step)
+        assert prog_a == prog_b == {"chunk": step, "rows": step * CFG.iters_per_chunk}
+        assert_same_state(state_a, state_b)
+    assert sum_a["success_any"] == sum_b["success_any"]
+
+
+# ---- 4. resume ---------------------------------------------------------------------------------
+def test_resume_equals_uninterrupted(tmp_path, run_a, restore):
+    ref_dir, _ = run_a
+    run_dir = str(tmp_path / "run")
+    first = train.run(CFG, run_dir, {}, progress_bar=False, max_chunks=1)
+    assert first["chunks_done"] == 1
+    assert ckpt.latest_step(os.path.join(run_dir, "checkpoints")) == 1
+    assert metrics_lines(run_dir) == metrics_lines(ref_dir)[:CFG.iters_per_chunk]
+    # A row written after the last checkpoint (a crash mid-way) must not survive the resume.
+    with open(os.path.join(run_dir, "metrics.jsonl"), "a") as f:
+        f.write('{"env_steps": -1}\n')
+
+    second = train.run(CFG, run_dir, {}, resume=True, progress_bar=False)
+    assert second["chunks_done"] == 1 and second["env_steps"] == run_a[1]["env_steps"]
+    assert metrics_lines(run_dir) == metrics_lines(ref_dir)
+    state, progress = restore(run_dir)
+    ref_state, ref_progress = restore(ref_dir)
+    assert progress == ref_progress
+    assert_same_state(state, ref_state)
+    # The mid-run checkpoint equals the reference's too.
+    assert_same_state(restore(run_dir, 1)[0], restore(ref_dir, 1)[0])
+
+
+def test_resume_of_finished_run_does_nothing(tmp_path, run_a, restore):
+    run_dir = str(tmp_path / "copy")
+    shutil.copytree(run_a[0], run_dir)
+    summary = train.run(CFG, run_dir, {}, resume=True, progress_bar=False)
+    assert summary["chunks_done"] == 0 and summary["env_steps"] == run_a[1]["env_steps"]
+    assert metrics_lines(run_dir) == metrics_lines(run_a[0])
+    assert ckpt.latest_step(os.path.join(run_dir, "checkpoints")) == 2
+    assert_same_state(restore(run_dir)[0], restore(run_a[0])[0])
+
+
+# ---- 5. one trace ------------------------------------------------------------------------------
+def test_train_chunk_traces_once(trainer):
+    """``jit(train_chunk)`` traces once: its output state has exactly the input's types (shape,
+    dtype, weak type, tree), so chunk after chunk reuses the first trace; so do a sweep's new
+    hyperparameter values (hyperparameters are traced inputs).
+    ``trace`` only traces (no lowering, no compile); a second trace raises inside
+    ``assert_max_traces``."""
+    chex.clear_trace_counter()
+    chunk = jax.jit(chex.assert_max_traces(trainer.train_chunk, n=1), donate_argnums=0)
+    _, hp = train.members_of(CFG, {})
+    abstract = jax.eval_shape(trainer.init, jax.random.key(CFG.seed))
+    out, met = chunk.trace(abstract, hp).out_info  # the one trace
+    assert jax.tree.structure(out) == jax.tree.structure(abstract)
+    kind = lambda x: (x.shape, x.dtype, x.weak_type)
+    assert jax.tree.leaves(jax.tree.map(kind, out)) == jax.tree.leaves(jax.tree.map(kind, abstract))
+    assert met["critic_loss"].shape == (CFG.iters_per_chunk, len(LABELS))
+    chunk.trace(out, hp)  # chunk 2 onwards: no retrace
+
+    labels, hp_sweep = train.members_of(CFG.replace(seeds=1), {"critic_lr": [3e-4, 1e-3]})
+    assert labels == ["critic_lr=0.0003/seed0", "critic_lr=0.001/seed0"]
+    np.testing.assert_allclose(hp_sweep["critic_lr"], [3e-4, 1e-3])
+    chunk.trace(out, hp_sweep)  # same member count, new values: no retrace
+
+
+def test_restored_state_has_the_types_of_a_fresh_one(trainer, restore, run_a):
+    """A checkpoint keeps shapes and dtypes but not JAX's weak types, so a weak-typed leaf in the
+    state makes the restored state a different jit signature: every resume re-traces and compiles
+    a second train-chunk program (the resume test above then spends a whole extra compile)."""
+    abstract = jax.eval_shape(trainer.init, jax.random.key(CFG.seed))
+    restored, _ = restore(run_a[0])
+    kind = lambda x: (x.shape, x.dtype, x.weak_type)
+    flat = jax.tree_util.tree_flatten_with_path(abstract)[0]
+    weak = [jax.tree_util.keystr(p) for p, x in flat if x.weak_type]
+    assert not weak, f"weak-typed state leaves, not weak once restored: {weak}"
+    assert jax.tree.map(kind, restored) == jax.tree.map(kind, abstract)
+
+
+# ---- 6. validation -----------------------------------------------------------------------------
+@pytest.fixture
+def no_build(monkeypatch):
+    """Fail loudly if anything gets as far as building (and so compiling) a trainer."""
+    def boom(*a, **k):
+        raise AssertionError("reached make_train: validation came too late")
+    monkeypatch.setattr(train, "make_train", boom)
+
+
+BAD = [  # (override, field, value as it must appear in the message)
+    (dict(num_envs=-3), "num_envs", "-3"),
+    (dict(batch_size=0), "batch_size", "0"),
+    (dict(env_steps=-10), "env_steps", "-10"),
+    (dict(hidden=(16, -4)), "hidden", "-4"),
+    (dict(env="NoSuchMaze"), "env", "NoSuchMaze"),
+    (dict(batch_size=4000), "batch_size", "4000"),  # > buffer_size 3000
+    (dict(buffer_size=200), "buffer_size", "200"),  # < num_envs * horizon = 2 * 150
+    (dict(vq_buffer_size=100), "vq_buffer_size", "100"),  # < horizon 150
+    (dict(kde_samples=5000), "kde_samples", "5000"),
+    (dict(max_waypoints=1), "max_waypoints", "1"),
+    (dict(agent="ppo"), "agent", "ppo"),
+    (dict(gamma=1.5), "gamma", "1.5"),
+    (dict(tau=2.0), "tau", "2.0"),
+    (dict(critic_lr=-0.001), "critic_lr", "-0.001"),
+    (dict(top_k=50), "top_k", "50"),
+]
+
+
+@pytest.mark.parametrize("override,field,value", BAD, ids=[b[1] + "=" + b[2] for b in BAD])
+def test_bad_config_refused_before_build(tmp_path, no_build, override, field, value):
+    run_dir = tmp_path / "run"
+    with pytest.raises(ValueError) as err:
+        train.run(CFG.replace(**override), str(run_dir), {}, progress_bar=False)
+    msg = str(err.value)
+    assert field in msg and value in msg, msg
+    assert not run_dir.exists()
+
+
+def test_unknown_or_unreadable_config_values(tmp_path):
+    with pytest.raises(ValueError, match="nmu_envs"):
+        config_lib.from_dict({"nmu_envs": 4})
+    with pytest.raises(ValueError, match=r"num_envs.*'abc'"):
+        config_lib.from_dict({"num_envs": "abc"})
+    with pytest.raises(ValueError, match=r"num_envs.*2\.5"):
+        config_lib.from_dict({"num_envs": 2.5})
+    with pytest.raises(ValueError, match=r"curriculum.*'maybe'"):
+        config_lib.from_dict({"curriculum": "maybe"})
+    bad_yaml = tmp_path / "bad.yaml"
+    bad_yaml.write_text("env: PointNMaze\nbatchsize: 32\n")
+    with pytest.raises(ValueError, match="batchsize"):
+        config_lib.load_preset(str(bad_yaml))
+    with pytest.raises(ValueError, match="no_such_preset"):
+        config_lib.load_preset("no_such_preset")
+
+
+def test_bad_sweeps_refused():
+    with pytest.raises(ValueError, match="'num_envs' is not a traced"):
+        train.parse_sweeps(["num_envs=2,4"])
+    with pytest.raises(ValueError, match="'nope' is not a traced"):
+        train.parse_sweeps(["nope=1"])
+    with pytest.raises(ValueError, match=r"critic_lr.*'a,b'"):
+        train.parse_sweeps(["critic_lr=a,b"])
+    with pytest.raises(ValueError, match="critic_lr: no values"):
+        train.parse_sweeps(["critic_lr="])
+    assert train.parse_sweeps(["critic-lr=1e-3,3e-4"]) == {"critic_lr": [1e-3, 3e-4]}
+    with pytest.raises(ValueError, match=r"critic_lr.*-1\.0"):  # each point validated like a flag
+        train.members_of(CFG, {"critic_lr": [1e-3, -1.0]})
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--num-envs", "-3"], "num_envs"),
+    (["--num-envs", "abc"], "'abc'"),
+    (["--preset", "tiny", "--batch-size", "4000"], "4000"),
+    (["--preset", "tiny", "--buffer-size", "200"], "200"),
+    (["--env", "NoSuchMaze"], "NoSuchMaze"),
+    (["--sweep", "nope=1,2"], "nope"),
+    (["--preset", "no_such_preset"], "no_such_preset"),
+])
+def test_main_bad_flag_returns_2(tmp_path, monkeypatch, capsys, argv, needle):
+    def boom(*a, **k):
+        raise AssertionError("main reached run()")
+    monkeypatch.setattr(train, "run", boom)
+    run_dir = tmp_path / "run"
+    assert train.main(argv + ["--run-dir", str(run_dir), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and needle in err, err
+    if argv[:2] == ["--num-envs", "-3"]:
+        assert "-3" in err
+    assert not run_dir.exists()
+
+
+def test_main_unknown_flag_is_an_error(monkeypatch, capsys):
+    """No prefix matching: ``--num-env`` is not taken for ``--num-envs`` (nor ``--noise`` for
+    ``--noise-clip``): a typo is an error, never another field."""
+    monkeypatch.setattr(train, "run", lambda *a, **k: pytest.fail("main reached run()"))
+    with pytest.raises(SystemExit) as e:
+        train.main(["--num-env", "4"])
+    assert e.value.code == 2
+    assert "--num-env" in capsys.readouterr().err
+
+
+# ---- 7. checkpoints ----------------------------------------------------------------------------
+@pytest.fixture
+def run_copy(tmp_path, run_a):
+    dst = str(tmp_path / "copy")
+    shutil.copytree(run_a[0], dst)
+    return dst
+
+
+def test_mismatched_checkpoint_refused_by_run(run_copy):
+    """Resuming with a config of another shape (3 seeds, the checkpoint has 2) is refused."""
+    with pytest.raises(ckpt.CheckpointError, match=r"resume: .* has shape \(2,.*\(3,") as err:
+        train.run(CFG.replace(seeds=3), run_copy, {}, resume=True, progress_bar=False)
+    assert isinstance(err.value, ValueError)
+
+
+@pytest.mark.parametrize("override,needle", [
+    (dict(num_codes=16), r"has shape \(2, 8.* in the checkpoint, \(2, 16.* expected"),
+    (dict(agent="sac"), "shape|structure differs"),
+    (dict(hidden=(16, 16, 16)), "structure differs"),  # one more layer: another tree
+], ids=["num_codes", "sac", "hidden"])
+def test_mismatched_checkpoint_refused(run_a, env, override, needle):
+    other = make_train(CFG.replace(**override), env, len(LABELS))
+    abstract = jax.eval_shape(other.init, jax.random.key(CFG.seed))
+    with pytest.raises(ckpt.CheckpointError, match="resume: .*(" + needle + ")"):
+        ckpt.restore(os.path.join(run_a[0], "checkpoints"), abstract)
+
+
+def _state_files(run_dir, step):
+    root = os.path.join(run_dir, "checkpoints", str(step), "state")
+    return [os.path.join(d, f) for d, _, fs in os.walk(root) for f in fs]
+
+
+# orbax's async reader, failing on the damaged files, posts to a closed asyncio loop: harmless.
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+@pytest.mark.parametrize("damage", ["garble_data", "truncate_all", "drop_metadata"])
+def test_corrupt_checkpoint_refused(run_copy, restore, damage):
+    files = _state_files(run_copy, 2)
+    data = [p for p in files if os.sep + "d" + os.sep in p]  # ocdbt data files
+    assert data, files
+    if damage == "garble_data":
+        for p in data:
+            garble(p)
+    elif damage == "truncate_all":
+        for p in files:
+            open(p, "w").close()
+    else:
+        os.remove(os.path.join(run_copy, "checkpoints", "2", "state", "_METADATA"))
+    needle = "structure differs" if damage == "drop_metadata" else "2 .* cannot be read"
+    with pytest.raises(ckpt.CheckpointError, match="resume: checkpoint " + needle):
+        restore(run_copy)
+    # The intact earlier checkpoint still restores.
+    state, progress = restore(run_copy, 1)
+    assert progress["chunk"] == 1
+
+
+def test_missing_checkpoint_refused(tmp_path, restore):
+    with pytest.raises(ckpt.CheckpointError, match="no checkpoint found"):
+        restore(str(tmp_path))
+
+
+def test_main_resume_of_broken_run_returns_2(run_copy, capsys):
+    """``--resume`` on a run whose checkpoints are gone: an error line and status 2, no traceback."""
+    shutil.rmtree(os.path.join(run_copy, "checkpoints"))
+    assert train.main(["--resume", run_copy, "--no-progress"]) == 2
+    assert "no checkpoint found" in capsys.readouterr().err

@@ -128,8 +128,11 @@ def empty_graph(max_nodes: int, obs_shape: int | tuple[int, ...], dtype=jnp.floa
     obs_shape = (obs_shape,) if isinstance(obs_shape, int) else tuple(obs_shape)
     return GraphState(
         nodes=jnp.zeros((n,) + obs_shape, dtype), node_mask=jnp.zeros((n,), bool),
-        node_code=-jnp.ones((n,), jnp.int32), edge_dist=jnp.full((n, n), jnp.inf),
-        row_min=jnp.full((n,), jnp.inf), geodesic=jnp.where(jnp.eye(n, dtype=bool), 0.0, jnp.inf),
+        # explicit float32: weak-typed leaves lose their weak type in a checkpoint, and a
+        # restored state would then retrace the train chunk
+        node_code=-jnp.ones((n,), jnp.int32), edge_dist=jnp.full((n, n), jnp.inf, jnp.float32),
+        row_min=jnp.full((n,), jnp.inf, jnp.float32),
+        geodesic=jnp.where(jnp.eye(n, dtype=bool), 0.0, jnp.inf).astype(jnp.float32),
         next_hop=jnp.where(jnp.eye(n, dtype=bool), jnp.arange(n, dtype=jnp.int32)[None], -1),
         cutoff=jnp.asarray(0.0, jnp.float32))
 

@@ -57,6 +57,12 @@ def shard_train(trainer, key, hparams, devices=None):
     already partitioned; ``chunk_fn(state, hparams)`` keeps it so (the state is donated).
     """
     mesh = member_mesh(trainer.n_members, devices)
+    if mesh.devices.size == 1:  # one device: plain jits, the same program as without sharding
+        dev = mesh.devices.flat[0]
+        abstract = jax.eval_shape(trainer.init, key)
+        state_sh = jax.tree.map(lambda _: jax.sharding.SingleDeviceSharding(dev), abstract)
+        return (jax.jit(trainer.init), jax.jit(trainer.train_chunk, donate_argnums=0),
+                jax.device_put(hparams, dev), state_sh, mesh)
     abstract = jax.eval_shape(trainer.init, key)
     state_sh = state_shardings(abstract, mesh)
     hp_sh = jax.tree.map(lambda _: member_axis_sharding(mesh), hparams)

@@ -303,8 +303,12 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    summary = run(cfg, run_dir, sweeps, resume=bool(args.resume), progress_bar=not args.no_progress,
-                  time_limit=args.time_limit)
+    try:
+        summary = run(cfg, run_dir, sweeps, resume=bool(args.resume),
+                      progress_bar=not args.no_progress, time_limit=args.time_limit)
+    except ckpt.CheckpointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     return 130 if summary["interrupted"] else 0
 
 

@@ -237,7 +237,7 @@ def test_train_chunk_traces_once(trainer):
     abstract = jax.eval_shape(trainer.init, jax.random.key(CFG.seed))
     out, met = chunk.trace(abstract, hp).out_info  # the one trace
     assert jax.tree.structure(out) == jax.tree.structure(abstract)
-    kind = lambda x: (x.shape, x.dtype, x.weak_type)
+    kind = lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False))  # key arrays have none
     assert jax.tree.leaves(jax.tree.map(kind, out)) == jax.tree.leaves(jax.tree.map(kind, abstract))
     assert met["critic_loss"].shape == (CFG.iters_per_chunk, len(LABELS))
     chunk.trace(out, hp)  # chunk 2 onwards: no retrace
@@ -254,7 +254,7 @@ def test_restored_state_has_the_types_of_a_fresh_one(trainer, restore, run_a):
     a second train-chunk program (the resume test above then spends a whole extra compile)."""
     abstract = jax.eval_shape(trainer.init, jax.random.key(CFG.seed))
     restored, _ = restore(run_a[0])
-    kind = lambda x: (x.shape, x.dtype, x.weak_type)
+    kind = lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False))  # key arrays have none
     flat = jax.tree_util.tree_flatten_with_path(abstract)[0]
     weak = [jax.tree_util.keystr(p) for p, x in flat if x.weak_type]
     assert not weak, f"weak-typed state leaves, not weak once restored: {weak}"

@@ -263,6 +263,16 @@ class Agent:
         q = jnp.min(self.critic.apply(critic_params, o, g, a), 0)
         return jnp.mean(jax.lax.stop_gradient(jnp.exp(log_alpha)) * logp - q), logp
 
+    def _critic_step(self, params, opt_state, o, g, a, y, lr):
+        """One Adam step of a twin critic on the TD loss sum_i mean_B (Q_i(o, g, a) - y)^2."""
+        def loss(p):
+            q = self.critic.apply(p, o, g, a)
+            return _twin_mse(q, y), q
+
+        (value, q), grads = jax.value_and_grad(loss, has_aux=True)(params)
+        params, opt_state = _adam_step(params, grads, opt_state, lr)
+        return params, opt_state, value, q
+
     def update(self, state: AgentState, batch, graph_batch, key, hparams: dict):
         """One gradient step of critic, graph critic, and (on schedule) actor, alpha, targets.
 
@@ -279,13 +289,8 @@ class Agent:
         y = self.critic_target(state, o2, g, batch.reward, k_critic, hparams)
         a = self._unit(batch.action)
 
-        def critic_loss(params):
-            q = self.critic.apply(params, o, g, a)
-            return _twin_mse(q, y), q
-
-        (c_loss, q), grads = jax.value_and_grad(critic_loss, has_aux=True)(state.critic_params)
-        critic_params, critic_opt = _adam_step(state.critic_params, grads,
-                                               state.critic_opt_state, hparams["critic_lr"])
+        critic_params, critic_opt, c_loss, q = self._critic_step(
+            state.critic_params, state.critic_opt_state, o, g, a, y, hparams["critic_lr"])
 
         # Actor and temperature, every actor_every steps (on the fresh critic, as TD3 does).
         def actor_step(_):
@@ -316,13 +321,8 @@ class Agent:
         gy = self.graph_target(state, go2, gg, graph_batch.reward, k_graph, hparams)
         ga = self._unit(graph_batch.action)
 
-        def graph_loss(params):
-            q = self.critic.apply(params, go, gg, ga)
-            return _twin_mse(q, gy), q
-
-        (g_loss, gq), grads = jax.value_and_grad(graph_loss, has_aux=True)(state.graph_params)
-        graph_params, graph_opt = _adam_step(state.graph_params, grads, state.graph_opt_state,
-                                             hparams["critic_lr"])
+        graph_params, graph_opt, g_loss, gq = self._critic_step(
+            state.graph_params, state.graph_opt_state, go, gg, ga, gy, hparams["critic_lr"])
 
         # Polyak targets on schedule.
         do_target = state.step % self.target_every == 0

@@ -294,10 +294,7 @@ class AntMazeEnv(XYGoalTask):
             k_pos, (15,), dt, -RESET_POS_NOISE, RESET_POS_NOISE)
         qpos = qpos.at[3:7].set(qpos[3:7] / jnp.linalg.norm(qpos[3:7]))  # a unit quaternion (ours)
         qvel = RESET_VEL_NOISE * jax.random.normal(k_vel, (14,), dt)
-        if goal is None:
-            idx = jax.random.randint(k_goal, (), 0, self.final_goals.shape[0])
-            goal = jnp.asarray(self.final_goals)[idx]
-        goal = jnp.asarray(goal, jnp.float32)
+        goal = self.episode_goal(k_goal, goal)
         obs = self._obs(qpos, qvel)
         reached = self.goal_reached(obs, goal)
         return State(obs=obs, reward=reached.astype(jnp.float32) - 1.0, done=jnp.float32(0.0),

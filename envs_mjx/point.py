@@ -190,10 +190,7 @@ class PointMazeEnv(XYGoalTask):
         k_pos, k_vel, k_goal = jax.random.split(key, 3)
         qpos = jax.random.uniform(k_pos, (3,), jnp.float32, -RESET_POS_NOISE, RESET_POS_NOISE)
         qvel = RESET_VEL_NOISE * jax.random.normal(k_vel, (3,), jnp.float32)
-        if goal is None:
-            idx = jax.random.randint(k_goal, (), 0, self.final_goals.shape[0])
-            goal = jnp.asarray(self.final_goals)[idx]
-        goal = jnp.asarray(goal, jnp.float32)
+        goal = self.episode_goal(k_goal, goal)
         obs = self._obs(qpos, qvel)
         reached = self.goal_reached(obs, goal)
         return State(obs=obs, reward=reached.astype(jnp.float32) - 1.0, done=jnp.float32(0.0),

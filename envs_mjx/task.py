@@ -15,6 +15,14 @@ class XYGoalTask:
     The class using it sets ``self.goal_radius``."""
 
     goal_radius: float
+    final_goals: "np.ndarray"  # (n_goals, obs_size)
+
+    def episode_goal(self, key: jax.Array, goal: jax.Array | None) -> jax.Array:
+        """The goal handed to ``reset`` as float32, or a final goal drawn uniformly if None."""
+        if goal is None:
+            idx = jax.random.randint(key, (), 0, self.final_goals.shape[0])
+            goal = jnp.asarray(self.final_goals)[idx]
+        return jnp.asarray(goal, jnp.float32)
 
     @staticmethod
     def xy(obs: jax.Array) -> jax.Array:

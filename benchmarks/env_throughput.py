@@ -14,16 +14,15 @@ what a user would run instead. Prints a table and writes JSON.
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing as mp
 import os
-import platform
 import sys
 import time
 
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from benchmarks.results_io import save_results  # noqa: E402
 
 ENVS = ["PointNMaze", "PointSpiralMaze", "Point3WayMaze"]
 
@@ -130,7 +129,6 @@ def main():
 
     import jax
     rows = []
-    device = str(jax.devices()[0].device_kind)
     for name in args.envs.split(","):
         c_rate = time_c(name, args.cpu_procs, args.c_steps)
         rows.append(dict(env=name, impl=f"mujoco C, {args.cpu_procs} procs", batch=args.cpu_procs,
@@ -149,13 +147,7 @@ def main():
     print("\n| env | impl | batch | env steps/s |\n|---|---|---:|---:|")
     for r in rows:
         print(f"| {r['env']} | {r['impl']} | {r['batch']} | {r['steps_per_s']:,.0f} |")
-    meta = dict(device=device, jax=jax.__version__, python=platform.python_version(),
-                date=time.strftime("%Y-%m-%d"), command=" ".join(sys.argv), cpu_count=os.cpu_count())
-    if args.out:
-        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-        with open(args.out, "w") as f:
-            json.dump(dict(meta=meta, rows=rows), f, indent=1)
-
+    save_results(args.out, rows)
 
 if __name__ == "__main__":
     main()

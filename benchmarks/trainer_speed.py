@@ -12,13 +12,12 @@ fields (e.g. ``--set updates_per_step=0.25``) to explore the speed knobs.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import sys
 import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from benchmarks.results_io import save_results  # noqa: E402
 
 
 def main():
@@ -75,15 +74,8 @@ def main():
         r["cost_vs_first"] = r["seconds"] / one
         print(f"| {r['members']} | {r['env_steps_per_s_total']:,.0f} | {r['updates_per_s_member']:,.0f} "
               f"| {r['updates_per_s_total']:,.0f} | {r['cost_vs_first']:.2f} | {r['compile_s']:.0f} |")
-    meta = dict(device=str(jax.devices()[0].device_kind), jax=jax.__version__,
-                python=platform.python_version(), date=time.strftime("%Y-%m-%d"),
-                command=" ".join(sys.argv), preset=args.preset, overrides=overrides,
-                sizes=dict(make_train(base, env).sizes))
-    if args.out:
-        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-        with open(args.out, "w") as f:
-            json.dump(dict(meta=meta, rows=rows), f, indent=1)
-
+    save_results(args.out, rows, preset=args.preset, overrides=overrides,
+                 sizes=dict(make_train(base, env).sizes))
 
 if __name__ == "__main__":
     main()

@@ -127,7 +127,6 @@ def main():
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
 
-    import jax
     rows = []
     for name in args.envs.split(","):
         c_rate = time_c(name, args.cpu_procs, args.c_steps)

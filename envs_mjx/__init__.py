@@ -50,10 +50,7 @@ def make_maze_env(grid: Sequence[str], agent: str = "point", **kwargs):
         from envs_mjx.point import PointMazeEnv
         return PointMazeEnv(grid, **{"name": "PointCustomMaze", **kwargs})
     if agent == "ant":
-        try:
-            from envs_mjx.ant import AntMazeEnv
-        except ImportError as e:  # the ant module is optional only while it is being built
-            raise ValueError(f"agent: 'ant' is not available ({e})") from e
+        from envs_mjx.ant import AntMazeEnv
         return AntMazeEnv(grid, **{"name": "AntCustomMaze", **kwargs})
     raise ValueError(f"agent: must be 'point' or 'ant', got {agent!r}")
 
@@ -70,11 +67,6 @@ register("PointNMaze", _point("PointNMaze", N_MAZE, 150))
 register("PointSpiralMaze", _point("PointSpiralMaze", SPIRAL_MAZE, 250))
 register("Point3WayMaze", _point("Point3WayMaze", THREE_WAY_MAZE, 200))
 
-try:  # registers the ant and vision envs when their modules are present
-    from envs_mjx import ant as _ant  # noqa: F401
-except ImportError:
-    pass
-try:
-    from envs_mjx import vision as _vision  # noqa: F401
-except ImportError:
-    pass
+# importing these registers the ant and vision envs (an import error must surface, not hide them)
+from envs_mjx import ant as _ant  # noqa: E402,F401
+from envs_mjx import vision as _vision  # noqa: E402,F401

@@ -16,7 +16,6 @@ kinematic rule, as in the authors' code).
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import jax

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 class XYGoalTask:
@@ -15,7 +16,7 @@ class XYGoalTask:
     The class using it sets ``self.goal_radius``."""
 
     goal_radius: float
-    final_goals: "np.ndarray"  # (n_goals, obs_size)
+    final_goals: np.ndarray  # (n_goals, obs_size)
 
     def episode_goal(self, key: jax.Array, goal: jax.Array | None) -> jax.Array:
         """The goal handed to ``reset`` as float32, or a final goal drawn uniformly if None."""

@@ -9,7 +9,6 @@ the tiny trainer that ``test_train.py`` compiles (same config, same jitted funct
 import os
 
 import nbformat
-import pytest
 from nbclient import NotebookClient
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

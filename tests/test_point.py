@@ -9,7 +9,6 @@ import pytest
 
 import envs_mjx
 from envs_mjx import maze as maze_lib
-from envs_mjx.point import PointMazeEnv
 
 POINT_ENVS = ["PointNMaze", "PointSpiralMaze", "Point3WayMaze"]
 

@@ -29,8 +29,9 @@ termination: every transition bootstraps):
 Schedule per `update` call (one gradient step): critic and graph critic every step; actor (and
 SAC's temperature) when `step % actor_every == 0` (`lax.cond`); Polyak targets
 `theta' <- (1 - tau) theta' + tau theta` for actor, critic and graph critic when
-`step % target_every == 0` (masked with `jnp.where`). Under `vmap` over seeds the step counter
-is batched, so XLA runs the actor branch every step and selects (same result, ~10% more work).
+`step % target_every == 0` (`lax.cond`). Under `vmap` over seeds the step counter is batched,
+which makes both conds selects that do the work every step; callers pass an unbatched
+``schedule_step`` (the trainer does) to keep them real branches.
 """
 
 from __future__ import annotations
@@ -273,10 +274,15 @@ class Agent:
         params, opt_state = _adam_step(params, grads, opt_state, lr)
         return params, opt_state, value, q
 
-    def update(self, state: AgentState, batch, graph_batch, key, hparams: dict):
+    def update(self, state: AgentState, batch, graph_batch, key, hparams: dict,
+               schedule_step: jax.Array | None = None):
         """One gradient step of critic, graph critic, and (on schedule) actor, alpha, targets.
 
         batch / graph_batch: `buffer.Batch` with obs, action, next_obs, goal (B, .), reward (B,).
+        schedule_step: the update count the actor and target schedules read (default
+        ``state.step``). Under ``vmap`` over seeds ``state.step`` is batched, which turns the
+        ``lax.cond`` into a select that runs the actor every step; an unbatched count equal to
+        it (all members make the same number of updates) keeps both real branches.
         Returns (new AgentState, metrics dict of float32 scalars, the same keys for both kinds).
         """
         check_agent_hparams(self.kind, hparams)
@@ -312,7 +318,8 @@ class Agent:
             return (state.actor_params, state.actor_opt_state, state.log_alpha,
                     state.alpha_opt_state, jnp.float32(0), jnp.float32(0), jnp.float32(0))
 
-        do_actor = state.step % self.actor_every == 0
+        sched = state.step if schedule_step is None else jnp.asarray(schedule_step, jnp.int32)
+        do_actor = sched % self.actor_every == 0
         (actor_params, actor_opt, log_alpha, alpha_opt, a_loss, al_loss,
          entropy) = jax.lax.cond(do_actor, actor_step, skip_actor, None)
 
@@ -325,18 +332,20 @@ class Agent:
             state.graph_params, state.graph_opt_state, go, gg, ga, gy, hparams["critic_lr"])
 
         # Polyak targets on schedule.
-        do_target = state.step % self.target_every == 0
+        do_target = sched % self.target_every == 0
         tau = hparams["tau"]
-
-        def polyak(target, online):
-            return jax.tree.map(
-                lambda t, p: jnp.where(do_target, (1.0 - tau) * t + tau * p, t), target, online)
+        online = (actor_params, critic_params, graph_params)
+        targets = (state.target_actor_params, state.target_critic_params,
+                   state.target_graph_params)
+        targets = jax.lax.cond(
+            do_target,
+            lambda t: jax.tree.map(lambda x, p: (1.0 - tau) * x + tau * p, t, online),
+            lambda t: t, targets)
 
         new_state = state.replace(
             actor_params=actor_params, critic_params=critic_params, graph_params=graph_params,
-            target_actor_params=polyak(state.target_actor_params, actor_params),
-            target_critic_params=polyak(state.target_critic_params, critic_params),
-            target_graph_params=polyak(state.target_graph_params, graph_params),
+            target_actor_params=targets[0], target_critic_params=targets[1],
+            target_graph_params=targets[2],
             actor_opt_state=actor_opt, critic_opt_state=critic_opt, graph_opt_state=graph_opt,
             log_alpha=log_alpha, alpha_opt_state=alpha_opt,
             norm=self._update_norm(state.norm, batch.obs) if self.normalize_obs else state.norm,

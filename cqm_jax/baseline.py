@@ -138,8 +138,12 @@ class Baseline:
                 prefix + "final_distance": jnp.mean(dist)}
 
     def update_steps(self, agent_state: AgentState, buffer_state: BufferState, key, hparams: dict,
-                     n_updates: int, batch_size: int):
+                     n_updates: int, batch_size: int, first_step: jax.Array | None = None):
         """`n_updates` (static) agent updates in a `lax.scan`, each on two fresh HER batches.
+
+        ``first_step``: an unbatched update count equal to ``agent_state.step`` (e.g. iteration
+        * n_updates when every iteration makes n_updates); under ``vmap`` it keeps the actor and
+        target schedules real branches (see ``agents.update``).
 
         Returns (agent_state, metrics averaged over the steps; actor-only metrics over the
         actor steps only).
@@ -152,16 +156,19 @@ class Baseline:
             raise ValueError(f"hparams lack {missing} (see default_baseline_hparams)")
         reward_fn = self.env.reward
 
-        def _step(state, step_key):
+        def _step(state, xs):
+            step_key, i = xs
             k_batch, k_graph, k_update = jax.random.split(step_key, 3)
             batch = self.buffer.sample_her(buffer_state, k_batch, batch_size,
                                            hparams["her_ratio"], reward_fn, self.future_cap)
             graph_batch = self.buffer.sample_her(buffer_state, k_graph, batch_size,
                                                  hparams["graph_her_ratio"], reward_fn,
                                                  self.future_cap)
-            return self.agent.update(state, batch, graph_batch, k_update, hparams)
+            sched = None if first_step is None else first_step + i
+            return self.agent.update(state, batch, graph_batch, k_update, hparams, sched)
 
-        agent_state, per_step = jax.lax.scan(_step, agent_state, jax.random.split(key, n_updates))
+        agent_state, per_step = jax.lax.scan(
+            _step, agent_state, (jax.random.split(key, n_updates), jnp.arange(n_updates)))
         n_actor = jnp.maximum(jnp.sum(per_step["actor_updated"]), 1.0)
         metrics = {name: (jnp.sum(v) / n_actor if name in _ACTOR_METRICS else jnp.mean(v))
                    for name, v in per_step.items()}

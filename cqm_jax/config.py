@@ -21,7 +21,7 @@ CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file
 # Scalars that may be traced (and swept with vmap). Everything else is static.
 TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "policy_noise",
           "noise_clip", "action_l2", "sac_alpha_lr", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
-          "goal_noise", "eta_eps", "kde_bandwidth")
+          "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +75,8 @@ class Config:
     beta: float = -20.0
     kappa: float = 1.0
     kde_bandwidth: float = 0.1
-    kde_samples: int = 2000  # achieved observations kept for the KDE
+    kde_samples: int = 2000  # achieved observations and final-goal examples for the KDE
+    reachable_only: float = 1.0  # ours: 1 drops start-unreachable nodes from Eq. 5's top-k, 0 not
     # --- ablations (paper Fig. 9)
     curriculum: bool = True  # False: final goal only ("without curriculum")
     use_graph: bool = True  # False: direct TemporalDist instead of geodesic ("without graph")
@@ -214,7 +215,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(cfg.vq_updates_per_step > 0, "vq_updates_per_step", "must be positive")
     for f in ("actor_lr", "critic_lr", "vq_lr", "sac_alpha_lr", "kde_bandwidth"):
         need(getattr(cfg, f) > 0, f, "must be positive")
-    for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps"):
+    for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only"):
         need(0 <= getattr(cfg, f) <= 1, f, "must lie in [0, 1]")
     for f in ("expl_noise", "policy_noise", "noise_clip", "action_l2", "goal_noise", "kappa", "eta_eps"):
         need(getattr(cfg, f) >= 0, f, "must be >= 0")

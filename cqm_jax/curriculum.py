@@ -49,14 +49,17 @@ def node_uncertainty(state: CurriculumState, node_code: jax.Array,
 
 
 def sample_curriculum_goal(key: jax.Array, landmarks: jax.Array, node_mask: jax.Array,
-                           dist_from_start: jax.Array, eta: jax.Array, top_k: int = 20):
+                           dist_from_start: jax.Array, eta: jax.Array, top_k: int = 20,
+                           reachable_only: bool | float | jax.Array = True):
     """Eq. 5: ``argmax_{l_i in L^top-k} eta(l_i) * u_i``, ``u_i ~ U(0, 1)``.
 
     ``L^top-k``: the ``top_k`` valid nodes with the largest TemporalDist^G from the start
-    (``dist_from_start``, e.g. ``graph.geodesic_from_start``). Nodes unreachable from the start
-    (inf) are excluded (ours): an inf geodesic marks a landmark the agent has no known route to,
-    often a code decoded off the explored area. If no valid node is reachable, the pick is among
-    all valid nodes by eta alone. Returns ``(goal_obs (obs,), idx ())``; ``idx = -1`` (goal =
+    (``dist_from_start``, e.g. ``graph.geodesic_from_start``). ``reachable_only`` (traced ok,
+    > 0.5 means on; ours) excludes nodes unreachable from the start (inf): an inf geodesic
+    marks a landmark with no known route, often a code decoded off the explored area, but also
+    a frontier node the graph has not linked yet. Off, as Eq. 5 reads, unreachable nodes count
+    as the farthest (inf) and fill the top-k first. If no valid node qualifies, the pick is
+    among all valid nodes by eta alone. Returns ``(goal_obs (obs,), idx ())``; ``idx = -1`` (goal =
     ``landmarks[0]``) when the graph has no valid node: use the final goal then.
     Note ``argmax eta_i u_i`` picks i with probability increasing in eta_i, but not
     proportional to it (two items: P(1) = 1 - eta_2 / (2 eta_1) for eta_1 >= eta_2).
@@ -65,11 +68,13 @@ def sample_curriculum_goal(key: jax.Array, landmarks: jax.Array, node_mask: jax.
     if not 1 <= top_k <= n:
         raise ValueError(f"top_k must be in [1, {n}] (graph capacity), got {top_k}")
     node_mask = node_mask.astype(bool)
-    reach = node_mask & jnp.isfinite(dist_from_start)
+    only = jnp.asarray(reachable_only, jnp.float32) > 0.5
+    d = jnp.where(jnp.isnan(dist_from_start), jnp.inf, dist_from_start)
+    reach = node_mask & (jnp.isfinite(d) | ~only)
     k_top, k_all = jax.random.split(key)
-    top_score, top_idx = jax.lax.top_k(jnp.where(reach, dist_from_start, -jnp.inf), top_k)
+    top_score, top_idx = jax.lax.top_k(jnp.where(reach, d, -jnp.inf), top_k)
     u = jax.random.uniform(k_top, (top_k,))
-    weighted = jnp.where(jnp.isfinite(top_score), eta[top_idx] * u, -jnp.inf)
+    weighted = jnp.where(top_score > -jnp.inf, eta[top_idx] * u, -jnp.inf)
     pick_top = top_idx[jnp.argmax(weighted)]
     weighted_all = jnp.where(node_mask, eta * jax.random.uniform(k_all, (n,)), -jnp.inf)
     pick = jnp.where(jnp.any(reach), pick_top, jnp.argmax(weighted_all))

@@ -137,7 +137,8 @@ class Trainer:
         g = m.graph
         d_start = jax.vmap(lambda o: graph_lib.geodesic_from_start(g, o, dist_fn, cfg.use_graph))(obs0)
         eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
-        pick = lambda k, d: curr_lib.sample_curriculum_goal(k, g.nodes, g.node_mask, d, eta, cfg.top_k)
+        pick = lambda k, d: curr_lib.sample_curriculum_goal(k, g.nodes, g.node_mask, d, eta, cfg.top_k,
+                                                            hp["reachable_only"])
         goal_c, idx = jax.vmap(pick)(jax.random.split(k_pick, n), d_start)
         noise = jax.random.uniform(k_noise, (n, 2), minval=-1.0, maxval=1.0) * hp["goal_noise"]
         goal_c = env.goal_noise_xy(goal_c, noise)
@@ -193,9 +194,10 @@ class Trainer:
     def _rebuild(self, m: MemberState, key, hp) -> MemberState:
         """Step 5: alpha from the KDE KL, dead-code resampling, graph rebuild, count reset."""
         cfg = self.cfg
-        k_kde, k_res, k_cand, k_rs = jax.random.split(key, 4)
+        k_kde, k_res, k_cand, k_rs, k_gf = jax.random.split(key, 5)
         achieved = self._recent_obs(m.vq_buffer, k_kde, cfg.kde_samples)
-        kl = curr_lib.kde_kl(jnp.asarray(self.env.final_goals), achieved, hp["kde_bandwidth"])
+        final = self.env.final_goal_samples(k_gf, cfg.kde_samples)
+        kl = curr_lib.kde_kl(final, achieved, hp["kde_bandwidth"])
         alpha = curr_lib.mixture_alpha(kl, hp["beta"], hp["kappa"]) if cfg.goal_convergence else 0.0
         recent = self._recent_obs(m.vq_buffer, k_res, min(cfg.kde_samples, 4096))
         vq = self.vq.resample_dead_codes(m.vq, recent, k_rs, usage=m.curriculum.counts)
@@ -234,8 +236,9 @@ class Trainer:
                                  explore=True)
         m = self._store(m, ro)
         m = jax.lax.cond(rebuild, lambda mm: self._rebuild(mm, k_rb, hp), lambda mm: mm, m)
-        agent, upd = self.baseline.update_steps(m.agent, m.buffer, k_upd, hp,
-                                                self.sizes["updates_per_iter"], cfg.batch_size)
+        n_upd = self.sizes["updates_per_iter"]
+        agent, upd = self.baseline.update_steps(m.agent, m.buffer, k_upd, hp, n_upd,
+                                                cfg.batch_size, first_step=it * n_upd)
         vq, vq_met = self._vq_updates(m.vq, m.vq_buffer, k_vq, hp)
         m = m.replace(key=key, agent=agent, vq=vq, last_goals=goals, last_is_final=is_final)
         k_eval_reset, k_eval_roll = jax.random.split(k_eval)

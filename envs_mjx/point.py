@@ -164,6 +164,7 @@ class PointMazeEnv(XYGoalTask):
         goals = np.zeros((len(self.spec.goal_cells), 6), np.float32)
         goals[:, :2] = self.spec.goals_xy
         self.final_goals = goals
+        self.goal_free_dims = ((2, -np.pi, np.pi),)  # the heading: any at the goal
         self.segments = maze_lib.wall_segments(self.spec, AGENT_RADIUS)
         self.xml = point_maze_xml(self.spec, sphere_radius, arrow_scale, wall_rgba)
         self.mj_model = mujoco.MjModel.from_xml_string(self.xml)

@@ -132,6 +132,7 @@ class VisionPointMazeEnv(XYGoalTask):
         self.action_mode = self.inner.action_mode
         self.horizon, self.goal_radius = self.inner.horizon, self.inner.goal_radius
         self.final_goals = self.inner.final_goals  # (n_goals, 6) states
+        self.goal_free_dims = self.inner.goal_free_dims  # final_goal_samples gives states
 
     # goals, success test and reward act on the underlying 6-d states (XYGoalTask)
 

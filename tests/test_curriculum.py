@@ -62,6 +62,21 @@ def test_top_k_by_geodesic_excludes_unreachable_and_masked():
         cur.sample_curriculum_goal(keys[0], landmarks, mask, geo, eta, 7)
 
 
+def test_top_k_as_eq5_reads_ranks_unreachable_first():
+    """reachable_only=0: an unreachable (inf) node counts as the farthest, masked ones never."""
+    keys = jax.random.split(jax.random.PRNGKey(2), 4000)
+    landmarks = jnp.arange(6.0)[:, None] * jnp.ones((1, 3))
+    mask = jnp.array([1, 1, 1, 1, 0, 1], bool)
+    geo = jnp.array([1.0, 5.0, jnp.inf, 3.0, 9.0, jnp.nan])  # 4 masked; 2 and 5 unreachable
+    eta = jnp.array([1.0, 100.0, 2.0, 100.0, 100.0, 1.0])  # top-2 = {2, 5}
+    pick = jax.jit(jax.vmap(lambda k: cur.sample_curriculum_goal(
+        k, landmarks, mask, geo, eta, 2, reachable_only=0.0)))
+    _, idx = pick(keys)
+    idx = np.asarray(idx)
+    assert set(np.unique(idx)) == {2, 5}
+    assert abs(np.mean(idx == 2) - p_first_wins(2.0, 1.0)) < 0.03
+
+
 def kl_gauss(d, m, s):
     """Closed form KL(N(0, I) || N(m, s^2 I))."""
     return d / 2 * (1 / s ** 2 - 1 - np.log(1 / s ** 2)) + np.sum(np.square(m)) / (2 * s ** 2)

@@ -223,3 +223,20 @@ def test_malformed_grids_are_refused(grid, match):
 def test_unknown_env_lists_known():
     with pytest.raises(ValueError, match="PointNMaze"):
         envs_mjx.make("NoSuchMaze")
+
+
+def test_final_goal_samples_are_accepted_by_the_success_test():
+    """Eq. 6's final-goal examples: every one passes the success test for its goal cell, x-y
+    fills the success disc, the heading spreads over [-pi, pi], the velocities stay 0."""
+    env = envs_mjx.make("Point3WayMaze")
+    g = np.asarray(jax.jit(env.final_goal_samples, static_argnums=1)(jax.random.PRNGKey(0), 6000))
+    goals = np.asarray(env.final_goals)
+    d = np.linalg.norm(g[:, None, :2] - goals[None, :, :2], axis=-1)
+    assert g.shape == (6000, 6) and np.all(d.min(1) <= env.goal_radius + 1e-6)
+    counts = np.bincount(d.argmin(1), minlength=len(goals))
+    assert np.all(np.abs(counts / 6000 - 1 / len(goals)) < 0.03)
+    assert np.quantile(d.min(1), 0.5) > 0.3  # uniform in the disc: median radius 0.5/sqrt(2)
+    assert g[:, 2].min() < -3.0 and g[:, 2].max() > 3.0 and abs(g[:, 2].mean()) < 0.1
+    np.testing.assert_array_equal(g[:, 3:], 0.0)
+    with pytest.raises(ValueError, match="n"):
+        env.final_goal_samples(jax.random.PRNGKey(0), 0)

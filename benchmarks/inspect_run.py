@@ -1,0 +1,151 @@
+"""Why does a seed's curriculum stall? Inspect the landmark graph of every member of a run.
+
+    python benchmarks/inspect_run.py runs/PointNMaze-... --out diag
+
+Restores the run's latest checkpoint (``train.py``'s run dir: config.json + checkpoints/) into
+its exact structure, and for every member (seed / sweep point) evaluates, from a fresh start
+observation, what Eq. 5 sees: the graph nodes, their geodesic TemporalDist^G from the start
+(inf = unreachable), the top-k set, the uncertainty eta, the share of 4000 curriculum picks per
+node, and the plan from the start to the final goal. Writes ``diag.npz`` (every array, per
+member), ``diag.png`` (one panel per member, the maze with nodes coloured by geodesic, the
+top-k ringed, picks sized by their share, the planned waypoints to the final goal) and prints a
+table. Works for state envs (node x-y is the observation's first two entries).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+
+def inspect_member(trainer, m, hp, key, n_picks: int = 4000):
+    import jax
+    import jax.numpy as jnp
+
+    from cqm_jax import curriculum as curr_lib
+    from cqm_jax import graph as graph_lib
+
+    cfg, env = trainer.cfg, trainer.env
+    g = m.graph
+    dist_fn = lambda a, b: trainer.agent.temporal_distance(m.agent, a, b)
+    obs0 = env.reset(key).obs
+    d_start = graph_lib.geodesic_from_start(g, obs0, dist_fn, cfg.use_graph)
+    eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
+    pick = jax.vmap(lambda k: curr_lib.sample_curriculum_goal(
+        k, g.nodes, g.node_mask, d_start, eta, cfg.top_k, hp["reachable_only"])[1])
+    idx = pick(jax.random.split(jax.random.fold_in(key, 1), n_picks))
+    share = jnp.zeros(g.nodes.shape[0]).at[jnp.maximum(idx, 0)].add(1.0) / n_picks
+    final = jnp.asarray(env.final_goals[0], jnp.float32)
+    plan = graph_lib.plan_path(g, obs0, final, dist_fn, cfg.max_waypoints, cfg.planning)
+    d_direct = dist_fn(obs0, final)
+    return {"nodes_xy": env.xy(g.nodes), "node_mask": g.node_mask, "d_start": d_start,
+            "eta": eta, "pick_share": share, "edge_count": jnp.sum(jnp.isfinite(g.edge_dist), 1),
+            "plan_xy": env.xy(plan.waypoints), "plan_count": plan.count,
+            "plan_reachable": plan.reachable, "plan_length": plan.geodesic_length,
+            "d_direct_start_final": d_direct, "alpha": m.alpha, "kl": m.kl,
+            "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("run_dir")
+    ap.add_argument("--out", default=None, help="folder for diag.npz / diag.png (default run_dir)")
+    args = ap.parse_args()
+
+    import jax
+
+    import envs_mjx
+    from cqm_jax import checkpoint as ckpt
+    from cqm_jax import config as config_lib
+    from cqm_jax.plots import draw_maze
+    from cqm_jax.train import members_of
+    from cqm_jax.trainer import make_train
+
+    with open(os.path.join(args.run_dir, "config.json")) as f:
+        saved = json.load(f)
+    cfg = config_lib.from_dict(saved["config"])
+    sweeps = {k: list(v) for k, v in saved["sweeps"].items()}
+    labels, hp = members_of(cfg, sweeps)
+    env = envs_mjx.make(cfg.env)
+    trainer = make_train(cfg, env, n_members=len(labels))
+    key = jax.random.key(cfg.seed)
+    state, prog = ckpt.restore(os.path.join(args.run_dir, "checkpoints"),
+                               jax.eval_shape(trainer.init, key))
+    f = jax.jit(jax.vmap(lambda m, h: inspect_member(trainer, m, h, jax.random.PRNGKey(7))))
+    out = jax.device_get(f(state.members, hp))
+    out = {k: np.asarray(v) for k, v in out.items()}
+    out_dir = args.out or args.run_dir
+    os.makedirs(out_dir, exist_ok=True)
+    np.savez_compressed(os.path.join(out_dir, "diag.npz"), labels=np.array(labels),
+                        env_steps=int(state.env_steps), **out)
+
+    rows = []
+    fxy = np.asarray(env.xy(env.final_goals))
+    for i, lab in enumerate(labels):
+        mask = out["node_mask"][i]
+        d = out["d_start"][i]
+        reach = mask & np.isfinite(d)
+        xy = out["nodes_xy"][i]
+        to_final = np.min(np.linalg.norm(xy[:, None] - fxy[None], axis=-1), 1)
+        share = out["pick_share"][i]
+        rows.append({"member": lab, "nodes": int(mask.sum()), "reachable": int(reach.sum()),
+                     "max_geodesic": float(d[reach].max()) if reach.any() else float("nan"),
+                     "nearest_node_to_final": float(to_final[mask].min()) if mask.any() else float("nan"),
+                     "picks_dist_to_final": float(np.sum(share * to_final)),
+                     "plan_reachable": bool(out["plan_reachable"][i]),
+                     "plan_waypoints": int(out["plan_count"][i]),
+                     "alpha": float(out["alpha"][i]), "kl": float(out["kl"][i])})
+    with open(os.path.join(out_dir, "diag.json"), "w") as fh:
+        json.dump({"env_steps": int(state.env_steps), "chunk": prog.get("chunk"), "rows": rows},
+                  fh, indent=1)
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    n = len(labels)
+    cols = min(n, 4)
+    r = (n + cols - 1) // cols
+    fig, axes = plt.subplots(r, cols, figsize=(4 * cols, 4 * r), squeeze=False)
+    for i, lab in enumerate(labels):
+        ax = axes[i // cols][i % cols]
+        draw_maze(ax, env.spec)
+        mask, d, xy = out["node_mask"][i], out["d_start"][i], out["nodes_xy"][i]
+        fin = mask & np.isfinite(d)
+        sc = ax.scatter(xy[fin, 0], xy[fin, 1], c=d[fin], s=12, cmap="viridis", zorder=3)
+        inf = mask & ~np.isfinite(d)
+        ax.scatter(xy[inf, 0], xy[inf, 1], marker="x", c="tab:red", s=14, zorder=3,
+                   label=f"unreachable ({inf.sum()})")
+        share = out["pick_share"][i]
+        pk = share > 0
+        ax.scatter(xy[pk, 0], xy[pk, 1], s=600 * share[pk] + 10, facecolors="none",
+                   edgecolors="tab:orange", zorder=4, label="Eq. 5 picks")
+        c = int(out["plan_count"][i])
+        p = out["plan_xy"][i][:c]
+        ax.plot(np.r_[0.0, p[:, 0]], np.r_[0.0, p[:, 1]], "-o", c="tab:pink", ms=3, lw=1,
+                zorder=5, label="plan to final goal")
+        ax.scatter(fxy[:, 0], fxy[:, 1], marker="*", s=120, c="tab:red", zorder=6)
+        ax.set_title(f"{lab}: alpha {out['alpha'][i]:.2f}, KL {out['kl'][i]:.0f}", fontsize=8)
+        ax.legend(fontsize=6, loc="lower right")
+        fig.colorbar(sc, ax=ax, fraction=0.04)
+    for j in range(n, r * cols):
+        axes[j // cols][j % cols].axis("off")
+    fig.suptitle(f"{cfg.env} at {int(state.env_steps):,} env steps: geodesic from start "
+                 f"(colour), Eq. 5 picks (rings)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out_dir, "diag.png"), dpi=100)
+    print(f"{'member':>28} nodes reach maxgeo near_final picks_to_final plan_ok wps alpha kl")
+    for row in rows:
+        print(f"{row['member']:>28} {row['nodes']:5d} {row['reachable']:5d} "
+              f"{row['max_geodesic']:6.1f} {row['nearest_node_to_final']:10.2f} "
+              f"{row['picks_dist_to_final']:14.2f} {str(row['plan_reachable']):>7} "
+              f"{row['plan_waypoints']:3d} {row['alpha']:.3f} {row['kl']:.1f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -43,3 +43,29 @@ def test_quickstart_runs_on_tiny(tmp_path, monkeypatch):
     assert "chunk 2/2" in text and "critic_lr=0.0003/seed0" in text
     images = [o for o in outputs if "image/png" in o.get("data", {})]
     assert len(images) >= 3, "expected the curves and one graph per seed drawn inline"
+
+
+RESULTS_NOTEBOOK = os.path.join(ROOT, "notebooks", "results.ipynb")
+
+
+def test_results_notebook_redraws_saved_runs(tmp_path, monkeypatch):
+    """The results notebook reads benchmarks/results/ and prints every saved run's members."""
+    import json
+
+    results = os.path.join(ROOT, "benchmarks", "results")
+    monkeypatch.setenv("CQM_RESULTS_DIR", results)
+    monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
+    nb = nbformat.read(RESULTS_NOTEBOOK, as_version=4)
+    assert all(not c.outputs for c in nb.cells if c.cell_type == "code")
+    NotebookClient(nb, timeout=300, kernel_name="python3",
+                   resources={"metadata": {"path": str(tmp_path)}}).execute()
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
+              if "image/png" in o.get("data", {})]
+    runs = sorted(d for d in os.listdir(results)
+                  if os.path.exists(os.path.join(results, d, "metrics.jsonl")))
+    assert runs and images
+    for run in runs:
+        with open(os.path.join(results, run, "config.json")) as f:
+            for member in json.load(f)["members"]:
+                assert f"{run:32} {member:28}" in text, (run, member)

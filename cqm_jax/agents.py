@@ -11,7 +11,7 @@ after the gradient step; it starts at mean 0, std 1, so the first step sees the 
 (clipped to +-5). `normalize_obs=False` turns it off.
 
 Losses (B = batch, y clipped to [-1/(1-gamma), 0] since rewards are 0/-1 and there is no
-termination: every transition bootstraps):
+termination: every transition bootstraps; on images read o, g as features, see below):
 - TD3 (Fujimoto et al. 2018) critic: `y = r + gamma * min_i Q'_i(o', clip(pi'(o', g) + eps), g)`,
   `eps = clip(N(0, policy_noise^2), +-noise_clip)` (in unit actions, i.e. scaled by a_max;
   noise_clip 0.5 is TD3's default, the paper does not give one);
@@ -25,6 +25,15 @@ termination: every transition bootstraps):
   from the agent's *target actor* (TD3: with the same smoothing noise; SAC: the tanh-mean of the
   target actor, no entropy term), so that Q counts steps and `TemporalDist` (paper Eq. 3) reads
   `d(o_i -> o_j) = log_gamma(1 + (1 - gamma) min_i Q^graph_i(o_i, pi(o_i, o_j), o_j))`.
+
+Image observations (``image_shape`` set; ours, after DrQ / SAC-AE): each twin critic (agent and
+graph) is an `EncodedTwinCritic`, a conv `PixelEncoder` plus the MLP heads on `(enc(o), enc(g), a)`;
+each critic's TD loss trains its own encoder (the targets have target encoders, Polyak-averaged with
+the rest). The actor has no encoder: it reads the *agent critic's* features, detached
+(`stop_gradient`), so only the critic loss shapes them; the target actor reads the target critic's
+features. Images stay uint8 up to the encoder (no running normaliser). `embed` gives one vector per
+image (agent-critic features ++ graph-critic features) and `distance_from_embeddings` the
+TemporalDist between embeddings, so all-pairs distances over N landmarks encode N images, not N^2.
 
 Schedule per `update` call (one gradient step): critic and graph critic every step; actor (and
 SAC's temperature) when `step % actor_every == 0` (`lax.cond`); Polyak targets
@@ -50,6 +59,7 @@ from flax import struct
 
 from cqm_jax.networks import (
     DeterministicActor,
+    EncodedTwinCritic,
     TanhGaussianActor,
     TwinCritic,
     normalise_action,
@@ -146,14 +156,45 @@ class Agent:
     normalize_obs: bool
     actor: Any = dataclasses.field(repr=False)
     critic: Any = dataclasses.field(repr=False)
+    image_shape: tuple | None = None  # (H, W, C) for image observations, None for vectors
+    features: int = 0  # encoder features per critic (image observations)
 
     @property
     def q_min(self) -> float:
         return -1.0 / (1.0 - self.gamma)
 
     # ---- helpers -----------------------------------------------------------------------------
+    @property
+    def is_image(self) -> bool:
+        return self.image_shape is not None
+
+    @property
+    def embedding_size(self) -> int:
+        """Length of `embed`'s vectors: the observation size, or 2 x features for images."""
+        return 2 * self.features if self.is_image else self.obs_size
+
+    def encode(self, critic_params, x):
+        """Critic features of (normalised) observations: identity for vectors, the critic's
+        `PixelEncoder` for images (``critic_params`` of the agent, graph or a target critic)."""
+        if not self.is_image:
+            return x
+        return self.critic.apply(critic_params, x, method=EncodedTwinCritic.encode)
+
+    def _actor_in(self, critic_params, x):
+        """What the actor reads: the observation, or the critic's features detached."""
+        return jax.lax.stop_gradient(self.encode(critic_params, x)) if self.is_image else x
+
+    def _q(self, critic_params, feat_o, feat_g, a):
+        """Twin Q (2, ...) on critic features (for vectors: on the normalised observations)."""
+        if not self.is_image:
+            return self.critic.apply(critic_params, feat_o, feat_g, a)
+        return self.critic.apply(critic_params, feat_o, feat_g, a, method=EncodedTwinCritic.q)
+
     def normalise_obs(self, norm: NormState, x):
-        """(x - mean) / max(std, 1e-2) clipped to +-5 (identity when normalize_obs=False)."""
+        """(x - mean) / max(std, 1e-2) clipped to +-5 (identity when normalize_obs=False;
+        images pass through as uint8, the encoder converts them)."""
+        if self.is_image:
+            return x
         if not self.normalize_obs:
             return x.astype(jnp.float32)
         std = jnp.maximum(jnp.sqrt(norm.var), _NORM_STD_MIN)
@@ -195,11 +236,16 @@ class Agent:
     def init(self, key: jax.Array) -> AgentState:
         """Fresh parameters (targets are copies), Adam states, alpha = init_alpha, step 0."""
         k_actor, k_critic, k_graph = jax.random.split(key, 3)
-        o = jnp.zeros((1, self.obs_size), jnp.float32)
         a = jnp.zeros((1, self.action_size), jnp.float32)
-        actor_params = self.actor.init(k_actor, o, o)
+        if self.is_image:
+            o = jnp.zeros((1,) + self.image_shape, jnp.uint8)
+            f = jnp.zeros((1, self.features), jnp.float32)
+        else:
+            o = f = jnp.zeros((1, self.obs_size), jnp.float32)
+        actor_params = self.actor.init(k_actor, f, f)
         critic_params = self.critic.init(k_critic, o, o, a)
         graph_params = self.critic.init(k_graph, o, o, a)
+        norm_size = 1 if self.is_image else self.obs_size  # images: no normaliser (unused)
         log_alpha = jnp.log(jnp.float32(self.init_alpha))
         return AgentState(
             actor_params=actor_params, critic_params=critic_params,
@@ -208,8 +254,8 @@ class Agent:
             actor_opt_state=_ADAM.init(actor_params), critic_opt_state=_ADAM.init(critic_params),
             graph_opt_state=_ADAM.init(graph_params), log_alpha=log_alpha,
             alpha_opt_state=_ADAM.init(log_alpha),
-            norm=NormState(count=jnp.float32(0.0), mean=jnp.zeros(self.obs_size, jnp.float32),
-                           var=jnp.ones(self.obs_size, jnp.float32)),
+            norm=NormState(count=jnp.float32(0.0), mean=jnp.zeros(norm_size, jnp.float32),
+                           var=jnp.ones(norm_size, jnp.float32)),
             step=jnp.zeros((), jnp.int32))
 
     def act(self, state: AgentState, obs, goal, key, hparams: dict, explore: bool):
@@ -221,6 +267,7 @@ class Agent:
         """
         check_agent_hparams(self.kind, hparams)
         o, g = self.normalise_obs(state.norm, obs), self.normalise_obs(state.norm, goal)
+        o, g = self._actor_in(state.critic_params, o), self._actor_in(state.critic_params, g)
         if not explore:
             a = self.policy_unit(state.actor_params, o, g)
         elif self.kind == "sac":
@@ -236,38 +283,45 @@ class Agent:
 
     def critic_target(self, state: AgentState, next_o, g, reward, key, hparams):
         """TD target y (B,) for the agent's critic, inputs normalised, clipped to [q_min, 0]."""
+        ft_o = self.encode(state.target_critic_params, next_o)
+        ft_g = self.encode(state.target_critic_params, g)
         if self.kind == "td3":
-            a_next = self._smoothed_target_action(state.target_actor_params, next_o, g, key,
+            a_next = self._smoothed_target_action(state.target_actor_params, ft_o, ft_g, key,
                                                   hparams)
             bonus = 0.0
         else:
-            a_next, logp = self.actor.apply(state.actor_params, next_o, g).sample_and_log_prob(
-                seed=key)
+            a_next, logp = self.actor.apply(
+                state.actor_params, self._actor_in(state.critic_params, next_o),
+                self._actor_in(state.critic_params, g)).sample_and_log_prob(seed=key)
             bonus = -jnp.exp(state.log_alpha) * logp
-        q_next = jnp.min(self.critic.apply(state.target_critic_params, next_o, g, a_next), 0)
+        q_next = jnp.min(self._q(state.target_critic_params, ft_o, ft_g, a_next), 0)
         return jnp.clip(reward + self.gamma * (q_next + bonus), self.q_min, 0.0)
 
     def graph_target(self, state: AgentState, next_o, g, reward, key, hparams):
         """TD target (B,) for the graph critic: the target actor's action, no entropy term."""
-        a_next = self._smoothed_target_action(state.target_actor_params, next_o, g, key, hparams)
-        q_next = jnp.min(self.critic.apply(state.target_graph_params, next_o, g, a_next), 0)
+        tc, tg = state.target_critic_params, state.target_graph_params
+        # the target actor reads the target agent critic's features; Q the target graph critic's
+        a_next = self._smoothed_target_action(state.target_actor_params, self.encode(tc, next_o),
+                                              self.encode(tc, g), key, hparams)
+        q_next = jnp.min(self._q(tg, self.encode(tg, next_o), self.encode(tg, g), a_next), 0)
         return jnp.clip(reward + self.gamma * q_next, self.q_min, 0.0)
 
     def actor_loss(self, actor_params, critic_params, log_alpha, o, g, key, hparams):
         """(L_pi, log pi (B,) or zeros) per the module docstring; inputs normalised."""
+        o, g = self._actor_in(critic_params, o), self._actor_in(critic_params, g)
         if self.kind == "td3":
             a = self._unit(self.actor.apply(actor_params, o, g))
-            q1 = self.critic.apply(critic_params, o, g, a)[0]
+            q1 = self._q(critic_params, o, g, a)[0]
             loss = -jnp.mean(q1) + hparams["action_l2"] * jnp.mean(jnp.square(a))
             return loss, jnp.zeros(o.shape[:-1])
         a, logp = self.actor.apply(actor_params, o, g).sample_and_log_prob(seed=key)
-        q = jnp.min(self.critic.apply(critic_params, o, g, a), 0)
+        q = jnp.min(self._q(critic_params, o, g, a), 0)
         return jnp.mean(jax.lax.stop_gradient(jnp.exp(log_alpha)) * logp - q), logp
 
     def _critic_step(self, params, opt_state, o, g, a, y, lr):
         """One Adam step of a twin critic on the TD loss sum_i mean_B (Q_i(o, g, a) - y)^2."""
         def loss(p):
-            q = self.critic.apply(p, o, g, a)
+            q = self._q(p, self.encode(p, o), self.encode(p, g), a)
             return _twin_mse(q, y), q
 
         (value, q), grads = jax.value_and_grad(loss, has_aux=True)(params)
@@ -286,7 +340,8 @@ class Agent:
         Returns (new AgentState, metrics dict of float32 scalars, the same keys for both kinds).
         """
         check_agent_hparams(self.kind, hparams)
-        chex.assert_rank([batch.obs, batch.reward], [2, 1])
+        obs_rank = 1 + (len(self.image_shape) if self.is_image else 1)
+        chex.assert_rank([batch.obs, batch.reward], [obs_rank, 1])
         k_critic, k_actor, k_graph = jax.random.split(key, 3)
         norm = lambda x: self.normalise_obs(state.norm, x)
         o, g, o2 = norm(batch.obs), norm(batch.goal), norm(batch.next_obs)
@@ -373,24 +428,53 @@ class Agent:
         earns n - 1 rewards of -1 and d reads n - 1 (the paper's derivation counts n); add 1
         where a step count is wanted (e.g. a waypoint time budget).
         """
-        lead = jnp.broadcast_shapes(obs_i.shape[:-1], obs_j.shape[:-1])
-        o_i = jnp.broadcast_to(self.normalise_obs(state.norm, obs_i), lead + (self.obs_size,))
-        o_j = jnp.broadcast_to(self.normalise_obs(state.norm, obs_j), lead + (self.obs_size,))
-        a = self.policy_unit(state.actor_params, o_i, o_j)
-        q = jnp.min(self.critic.apply(state.graph_params, o_i, o_j, a), 0)
+        return self.distance_from_embeddings(state, self.embed(state, obs_i),
+                                             self.embed(state, obs_j))
+
+    def embed(self, state: AgentState, obs):
+        """One vector per observation (..., embedding_size) that `distance_from_embeddings`
+        reads: the normalised observation, or for images the agent critic's and the graph
+        critic's features concatenated (each image goes through the two encoders once)."""
+        x = self.normalise_obs(state.norm, obs)
+        if not self.is_image:
+            return x
+        return jnp.concatenate([self.encode(state.critic_params, x),
+                                self.encode(state.graph_params, x)], axis=-1)
+
+    def distance_from_embeddings(self, state: AgentState, emb_i, emb_j):
+        """TemporalDist between `embed` vectors (see `temporal_distance`), broadcast over
+        leading dims."""
+        lead = jnp.broadcast_shapes(emb_i.shape[:-1], emb_j.shape[:-1])
+        e_i = jnp.broadcast_to(emb_i, lead + emb_i.shape[-1:])
+        e_j = jnp.broadcast_to(emb_j, lead + emb_j.shape[-1:])
+        if self.is_image:
+            f = self.features
+            (a_i, g_i), (a_j, g_j) = (e_i[..., :f], e_i[..., f:]), (e_j[..., :f], e_j[..., f:])
+        else:
+            (a_i, g_i), (a_j, g_j) = (e_i, e_i), (e_j, e_j)
+        a = self.policy_unit(state.actor_params, a_i, a_j)
+        q = jnp.min(self._q(state.graph_params, g_i, g_j, a), 0)
         arg = jnp.clip(1.0 + (1.0 - self.gamma) * q, _TD_ARG_MIN, 1.0)
         return jnp.maximum(jnp.log(arg) / math.log(self.gamma), 0.0)
 
     def pairwise_temporal_distance(self, state: AgentState, obs_a, obs_b):
-        """All pairs: (N, obs), (M, obs) -> (N, M) with [n, m] = TemporalDist(a_n -> b_m)."""
-        return self.temporal_distance(state, obs_a[:, None, :], obs_b[None, :, :])
+        """All pairs: (N, obs), (M, obs) -> (N, M) with [n, m] = TemporalDist(a_n -> b_m).
+
+        Each observation is embedded once (for images: N + M encoder passes, not N x M)."""
+        return self.distance_from_embeddings(state, self.embed(state, obs_a)[:, None],
+                                             self.embed(state, obs_b)[None])
 
 
 def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_high,
                hidden: Sequence[int] = (256, 256, 256), gamma: float = 0.99, actor_every: int = 2,
                target_every: int = 10, init_alpha: float = 1.0,
-               normalize_obs: bool = True) -> Agent:
+               normalize_obs: bool = True, image_shape: Sequence[int] | None = None,
+               encoder_features: int = 50, encoder_filters: int = 32,
+               encoder_strides: Sequence[int] = (2, 2, 2, 1)) -> Agent:
     """Build a TD3 or SAC agent; actor and critics share `hidden` (paper: 3 x 256).
+
+    ``image_shape`` (H, W, C): observations are uint8 images of that shape (``obs_size`` must be
+    their product); the critics get `PixelEncoder`s (``encoder_*``), see the module docstring.
 
     Raises ValueError naming the field for an unknown kind or a bad size, bound or interval.
     """
@@ -417,7 +501,23 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
         actor = DeterministicActor(hidden, tuple(low.tolist()), tuple(high.tolist()))
     else:
         actor = TanhGaussianActor(hidden, action_size)
+    critic, features = TwinCritic(hidden), 0
+    if image_shape is not None:
+        image_shape = tuple(int(s) for s in image_shape)
+        if len(image_shape) != 3 or int(np.prod(image_shape)) != obs_size:
+            raise ValueError(f"image_shape must be (H, W, C) with H*W*C = obs_size={obs_size}, "
+                             f"got {image_shape}")
+        strides = tuple(encoder_strides)
+        for name, value in (("encoder_features", encoder_features),
+                            ("encoder_filters", encoder_filters)):
+            if not isinstance(value, int) or value <= 0:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if not strides or any(not isinstance(v, int) or v <= 0 for v in strides):
+            raise ValueError(f"encoder_strides must be positive ints, got {strides!r}")
+        critic = EncodedTwinCritic(hidden, encoder_features, encoder_filters, strides)
+        features, normalize_obs = encoder_features, False
     return Agent(kind=kind, obs_size=obs_size, action_size=action_size, action_low=low,
                  action_high=high, hidden=hidden, gamma=float(gamma), actor_every=actor_every,
                  target_every=target_every, init_alpha=float(init_alpha),
-                 normalize_obs=normalize_obs, actor=actor, critic=TwinCritic(hidden))
+                 normalize_obs=normalize_obs, actor=actor, critic=critic,
+                 image_shape=image_shape, features=features)

@@ -18,6 +18,11 @@ Metrics of an episode (against the env's task goal `state.goal`, i.e. the final 
 `success` = the last observation o_H reaches the goal (env.goal_reached), `success_any` = some
 o_1..o_H reaches it, `final_distance` = x-y distance from o_H to the goal; each is the mean over
 the E envs. `evaluate` reports the same for the deterministic policy (no noise, no random actions).
+
+Image envs (an env with ``render_state``, e.g. PointNMaze-Viz): the policy reads the images
+(``state.obs``, ``state.goal``), the success test and the metrics the states they show
+(``state.state_obs``, ``state.goal_state``); the rollout keeps both and the buffer is an
+``ImageBuffer`` (episodes stored with their task goal, see ``cqm_jax.buffer``).
 """
 
 from __future__ import annotations
@@ -52,14 +57,28 @@ class BaselineState:
     env_steps: jax.Array  # () int32, env steps collected over all envs
 
 
+def is_image_env(env) -> bool:
+    """Image observations whose success test reads the states they were rendered from."""
+    return hasattr(env, "render_state")
+
+
 @struct.dataclass
 class Rollout:
-    obs: jax.Array  # (E, H + 1, obs_size) o_0..o_H
+    obs: jax.Array  # (E, H + 1, obs_size) o_0..o_H (images: (E, H + 1, *image_shape) uint8)
     actions: jax.Array  # (E, H, action_size)
-    goals: jax.Array  # (E, H, obs_size) goal the agent was conditioned on at each step
+    goals: Any  # (E, H, obs_size) goal the agent was conditioned on at each step; None (images)
     task_goal: jax.Array  # (E, obs_size) the env's goal (set at reset)
     reached: jax.Array  # (E, H) bool, o_{t+1} reaches task_goal
     goal_carry: Any  # final carry of the goal callback
+    states: Any = None  # images: (E, H + 1, state_size) the states of obs; else None
+    task_goal_state: Any = None  # images: (E, state_size) the state of task_goal; else None
+
+    def test_obs(self):
+        """What the success test reads: the states for image envs, else the observations."""
+        return self.obs if self.states is None else self.states
+
+    def test_goal(self):
+        return self.task_goal if self.task_goal_state is None else self.task_goal_state
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -89,7 +108,9 @@ class Baseline:
         random_actions: bool scalar (may be traced): act uniformly in [low, high] instead.
         reset_goals: (E, obs_size) goals handed to env.reset, or None for the env's final goals.
         goal_fn(carry, obs (E, obs), task_goal (E, obs), t) -> (carry, goal (E, obs)) picks the
-        goal to act on at step t (default: the task goal), starting from `goal_carry`.
+        goal to act on at step t (default: the task goal), starting from `goal_carry`. For image
+        envs ``obs`` is the state (what the success test reads), ``task_goal`` the goal image
+        and the returned goal an image.
         explore (static): exploration noise of agent.act.
         init_state: batched env states to start from instead of resetting (the CQM trainer
         resets first, to pick goals from o_0, then hands the states in).
@@ -107,32 +128,49 @@ class Baseline:
             goal_fn = lambda carry, obs, task_goal, t: (carry, task_goal)
         low = jnp.asarray(env.action_low, jnp.float32)
         high = jnp.asarray(env.action_high, jnp.float32)
+        image = is_image_env(env)
+        test_obs = (lambda s: s.state_obs) if image else (lambda s: s.obs)
+        test_goal = (lambda s: s.goal_state) if image else (lambda s: s.goal)
 
         def _step(carry, xs):
             state, g_carry = carry
             t, step_key = xs
             k_act, k_rand = jax.random.split(step_key)
-            g_carry, goal = goal_fn(g_carry, state.obs, state.goal, t)
+            g_carry, goal = goal_fn(g_carry, test_obs(state), state.goal, t)
             action = self.agent.act(agent_state, state.obs, goal, k_act, hparams, explore)
             rand = jax.random.uniform(k_rand, action.shape, minval=low, maxval=high)
             action = jnp.where(random_actions, rand, action)
             next_state = jax.vmap(env.step)(state, action)
-            reached = env.goal_reached(next_state.obs, next_state.goal)
-            return (next_state, g_carry), (state.obs, action, goal, reached)
+            reached = env.goal_reached(test_obs(next_state), test_goal(next_state))
+            out = (state.obs, action, None if image else goal, reached,
+                   test_obs(state) if image else None)
+            return (next_state, g_carry), out
 
         h = env.horizon
         xs = (jnp.arange(h, dtype=jnp.int32), jax.random.split(key_steps, h))
-        (last, goal_carry), (obs, actions, goals, reached) = jax.lax.scan(
+        (last, goal_carry), (obs, actions, goals, reached, states) = jax.lax.scan(
             _step, (env_state, goal_carry), xs)
         obs = jnp.concatenate([obs, last.obs[None]], axis=0)
-        time_major_to_env = lambda x: jnp.swapaxes(x, 0, 1)
+        time_major_to_env = lambda x: None if x is None else jnp.swapaxes(x, 0, 1)
+        if image:
+            states = jnp.concatenate([states, last.state_obs[None]], axis=0)
         return Rollout(obs=time_major_to_env(obs), actions=time_major_to_env(actions),
                        goals=time_major_to_env(goals), task_goal=env_state.goal,
-                       reached=time_major_to_env(reached), goal_carry=goal_carry)
+                       reached=time_major_to_env(reached), goal_carry=goal_carry,
+                       states=time_major_to_env(states),
+                       task_goal_state=env_state.goal_state if image else None)
+
+    def store(self, buffer_state, ro: Rollout):
+        """Add a rollout's episodes to the replay buffer (images with their states)."""
+        if ro.states is None:
+            return self.buffer.add(buffer_state, ro.obs, ro.actions, ro.goals)
+        return self.buffer.add(buffer_state, ro.obs, ro.states, ro.actions, ro.task_goal,
+                               ro.task_goal_state)
 
     def episode_metrics(self, ro: Rollout, prefix: str = "") -> dict:
         """success (at o_H), success_any (some o_t, t >= 1), final_distance (x-y at o_H)."""
-        dist = jnp.linalg.norm(self.env.xy(ro.obs[:, -1]) - self.env.xy(ro.task_goal), axis=-1)
+        dist = jnp.linalg.norm(self.env.xy(ro.test_obs()[:, -1]) - self.env.xy(ro.test_goal()),
+                               axis=-1)
         return {prefix + "success": jnp.mean(ro.reached[:, -1].astype(jnp.float32)),
                 prefix + "success_any": jnp.mean(jnp.any(ro.reached, 1).astype(jnp.float32)),
                 prefix + "final_distance": jnp.mean(dist)}
@@ -179,7 +217,7 @@ class Baseline:
         key, k_roll, k_update = jax.random.split(state.key, 3)
         random_phase = state.iteration < self.random_iterations
         ro = self.rollout(state.agent, k_roll, hparams, random_actions=random_phase)
-        buffer_state = self.buffer.add(state.buffer, ro.obs, ro.actions, ro.goals)
+        buffer_state = self.store(state.buffer, ro)
         agent_state, update_metrics = self.update_steps(
             state.agent, buffer_state, k_update, hparams, self.updates_per_iter, self.batch_size)
         env_steps = state.env_steps + self.num_envs * self.env.horizon

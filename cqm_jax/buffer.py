@@ -20,10 +20,18 @@ used here), or bypassing its `sample` to index `state.experience` ourselves, at 
 contributes a ring index. Its item buffer returns whole episodes per sample, the same cost. It is
 also not in the project's pinned stack. The ring logic here is a few lines; `chex` checks the shape
 and dtype contracts at trace time as flashbax does.
+
+Image envs (`make_image_buffer`, ours): per step the uint8 image *and* the simulator state it was
+rendered from (SPEC section 1), per episode the task goal's image and state (the goal of a
+non-relabelled sample is the episode's goal, not the waypoint chased at t: storing W waypoint
+images per episode is not worth it at 80% HER). Relabelled goals are indices into the same
+episode, so no image is stored twice; rewards and success use the states. The recent end of the
+ring doubles as the VQ-VAE's buffer (`sample_recent`), so those images are not copied either.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import chex
@@ -132,16 +140,8 @@ class Buffer:
         """`sample_her`, also returning the draws: (batch, episode, t, future_t, relabelled)."""
         _check_positive("batch_size", batch_size)
         _check_positive("future_cap", future_cap)
-        h = self.horizon
-        key_ep, key_t, key_her, key_future = jax.random.split(key, 4)
-        ep = jax.random.randint(key_ep, (batch_size,), 0, jnp.maximum(state.size, 1))
-        t = jax.random.randint(key_t, (batch_size,), 0, h)
-        # Future index t + 1 + floor(U * min(H - t, cap)), in [t + 1, min(H, t + cap)]; the
-        # minimum guards against U rounding up to 1 in float32.
-        span = jnp.minimum(h - t, future_cap)
-        u = jax.random.uniform(key_future, (batch_size,))
-        future_t = t + 1 + jnp.minimum(jnp.floor(u * span).astype(jnp.int32), span - 1)
-        relabel = jax.random.uniform(key_her, (batch_size,)) < her_ratio
+        ep, t, future_t, relabel = _her_draws(key, batch_size, state.size, self.horizon,
+                                              her_ratio, future_cap)
 
         next_obs = state.obs[ep, t + 1]
         goal = jnp.where(relabel[:, None], state.obs[ep, future_t], state.goals[ep, t])
@@ -150,6 +150,146 @@ class Buffer:
         batch = Batch(obs=state.obs[ep, t], action=state.actions[ep, t], next_obs=next_obs,
                       goal=goal, reward=reward)
         return batch, ep, t, future_t, relabel
+
+
+@struct.dataclass
+class ImageBufferState:
+    obs: jax.Array  # (n_episodes, H + 1, *image_shape) uint8 images o_0..o_H
+    states: jax.Array  # (n_episodes, H + 1, state_size) float32, the states they show
+    actions: jax.Array  # (n_episodes, H, action_size) float32
+    goal: jax.Array  # (n_episodes, *image_shape) uint8 the episode's task goal image
+    goal_state: jax.Array  # (n_episodes, state_size) float32 its state
+    insert_pos: jax.Array  # () int32
+    size: jax.Array  # () int32
+
+
+@struct.dataclass
+class ImageBatch(Batch):
+    obs_state: jax.Array  # (B, state_size) state of o_t
+    next_state: jax.Array  # (B, state_size) state of o_{t+1}
+    goal_state: jax.Array  # (B, state_size) state of the goal image
+
+
+@struct.dataclass
+class ImageBuffer:
+    """Episode ring of images plus their states; same sampling rule as `Buffer`."""
+
+    n_episodes: int = struct.field(pytree_node=False)
+    horizon: int = struct.field(pytree_node=False)
+    image_shape: tuple = struct.field(pytree_node=False)
+    state_size: int = struct.field(pytree_node=False)
+    action_size: int = struct.field(pytree_node=False)
+
+    @property
+    def obs_size(self) -> int:
+        return math.prod(self.image_shape)
+
+    @property
+    def capacity(self) -> int:
+        return self.n_episodes * self.horizon
+
+    def nbytes(self) -> int:
+        """Device bytes of one buffer state."""
+        n, h1, img = self.n_episodes, self.horizon + 1, self.obs_size
+        return n * (h1 * (img + 4 * self.state_size) + 4 * (h1 - 1) * self.action_size
+                    + img + 4 * self.state_size) + 8
+
+    def init(self) -> ImageBufferState:
+        n, h = self.n_episodes, self.horizon
+        return ImageBufferState(
+            obs=jnp.zeros((n, h + 1) + self.image_shape, jnp.uint8),
+            states=jnp.zeros((n, h + 1, self.state_size), jnp.float32),
+            actions=jnp.zeros((n, h, self.action_size), jnp.float32),
+            goal=jnp.zeros((n,) + self.image_shape, jnp.uint8),
+            goal_state=jnp.zeros((n, self.state_size), jnp.float32),
+            insert_pos=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
+
+    def add(self, state: ImageBufferState, obs, states, actions, goal,
+            goal_state) -> ImageBufferState:
+        """Write E whole episodes: obs (E, H+1, *image), states (E, H+1, s), actions (E, H, a),
+        goal (E, *image), goal_state (E, s)."""
+        h, n_new = self.horizon, obs.shape[0]
+        chex.assert_shape(obs, (n_new, h + 1) + self.image_shape)
+        chex.assert_shape(states, (n_new, h + 1, self.state_size))
+        chex.assert_shape(actions, (n_new, h, self.action_size))
+        chex.assert_shape(goal, (n_new,) + self.image_shape)
+        chex.assert_shape(goal_state, (n_new, self.state_size))
+        if n_new > self.n_episodes:
+            raise ValueError(
+                f"cannot add {n_new} episodes at once to a buffer of n_episodes={self.n_episodes}")
+        slots = (state.insert_pos + jnp.arange(n_new, dtype=jnp.int32)) % self.n_episodes
+        return state.replace(
+            obs=state.obs.at[slots].set(obs.astype(jnp.uint8)),
+            states=state.states.at[slots].set(states.astype(jnp.float32)),
+            actions=state.actions.at[slots].set(actions.astype(jnp.float32)),
+            goal=state.goal.at[slots].set(goal.astype(jnp.uint8)),
+            goal_state=state.goal_state.at[slots].set(goal_state.astype(jnp.float32)),
+            insert_pos=(state.insert_pos + n_new) % self.n_episodes,
+            size=jnp.minimum(state.size + n_new, self.n_episodes))
+
+    def sample_her(self, state, key, batch_size, her_ratio, reward_fn,
+                   future_cap: int = DEFAULT_FUTURE_CAP) -> ImageBatch:
+        """As `Buffer.sample_her`; ``reward_fn(next_state, goal_state)`` reads the states."""
+        return self.sample_her_with_indices(
+            state, key, batch_size, her_ratio, reward_fn, future_cap)[0]
+
+    def sample_her_with_indices(self, state, key, batch_size, her_ratio, reward_fn,
+                                future_cap: int = DEFAULT_FUTURE_CAP):
+        _check_positive("batch_size", batch_size)
+        _check_positive("future_cap", future_cap)
+        ep, t, future_t, relabel = _her_draws(key, batch_size, state.size, self.horizon,
+                                              her_ratio, future_cap)
+        pick = lambda rel, fut, own: jnp.where(
+            rel.reshape(rel.shape + (1,) * (fut.ndim - 1)), fut, own)
+        goal = pick(relabel, state.obs[ep, future_t], state.goal[ep])
+        goal_state = pick(relabel, state.states[ep, future_t], state.goal_state[ep])
+        next_state = state.states[ep, t + 1]
+        reward = jnp.asarray(reward_fn(next_state, goal_state), jnp.float32)
+        chex.assert_shape(reward, (batch_size,))
+        batch = ImageBatch(obs=state.obs[ep, t], action=state.actions[ep, t],
+                           next_obs=state.obs[ep, t + 1], goal=goal, reward=reward,
+                           obs_state=state.states[ep, t], next_state=next_state,
+                           goal_state=goal_state)
+        return batch, ep, t, future_t, relabel
+
+    def sample_recent(self, state: ImageBufferState, key, n: int, n_recent_episodes: int):
+        """``n`` (image, state) pairs drawn uniformly from the ``n_recent_episodes`` episodes
+        written last (the VQ buffer of image envs): ((n, *image), (n, state_size))."""
+        k_ep, k_t = jax.random.split(key)
+        span = jnp.maximum(jnp.minimum(state.size, n_recent_episodes), 1)
+        back = jax.random.randint(k_ep, (n,), 0, span)
+        ep = (state.insert_pos - 1 - back) % self.n_episodes
+        t = jax.random.randint(k_t, (n,), 0, self.horizon + 1)
+        return state.obs[ep, t], state.states[ep, t]
+
+
+def _her_draws(key, batch_size, size, h, her_ratio, future_cap):
+    """Episode, time, HER future time and relabel flag of each sample (see the module doc)."""
+    key_ep, key_t, key_her, key_future = jax.random.split(key, 4)
+    ep = jax.random.randint(key_ep, (batch_size,), 0, jnp.maximum(size, 1))
+    t = jax.random.randint(key_t, (batch_size,), 0, h)
+    # Future index t + 1 + floor(U * min(H - t, cap)), in [t + 1, min(H, t + cap)]; the
+    # minimum guards against U rounding up to 1 in float32.
+    span = jnp.minimum(h - t, future_cap)
+    u = jax.random.uniform(key_future, (batch_size,))
+    future_t = t + 1 + jnp.minimum(jnp.floor(u * span).astype(jnp.int32), span - 1)
+    relabel = jax.random.uniform(key_her, (batch_size,)) < her_ratio
+    return ep, t, future_t, relabel
+
+
+def make_image_buffer(capacity: int, horizon: int, image_shape, state_size: int,
+                      action_size: int) -> ImageBuffer:
+    """An image episode ring of ``capacity // horizon`` episodes (see the module doc)."""
+    for name, value in (("capacity", capacity), ("horizon", horizon),
+                        ("state_size", state_size), ("action_size", action_size)):
+        _check_positive(name, value)
+    image_shape = tuple(int(v) for v in image_shape)
+    if len(image_shape) != 3 or min(image_shape) <= 0:
+        raise ValueError(f"image_shape must be (H, W, C) of positive ints, got {image_shape}")
+    if capacity < horizon:
+        raise ValueError(f"capacity={capacity} must hold at least one episode of horizon={horizon}")
+    return ImageBuffer(n_episodes=capacity // horizon, horizon=horizon, image_shape=image_shape,
+                       state_size=state_size, action_size=action_size)
 
 
 def make_buffer(

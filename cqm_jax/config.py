@@ -34,6 +34,8 @@ class Config:
     env_steps: int = 200_000  # total per seed
     num_envs: int = 16  # parallel envs per seed (E)
     iters_per_chunk: int = 10  # CQM iterations per compiled lax.scan chunk
+    horizon: int = 0  # episode length; 0 keeps the env's own (the paper's)
+    image_size: int = 64  # image envs (-Viz): square image side in pixels (multiple of 16)
     # --- agent (static)
     hidden: tuple = (256, 256, 256)
     batch_size: int = 1024
@@ -44,6 +46,10 @@ class Config:
     target_every: int = 10
     random_episodes: int = 20  # initial random rollouts (per seed, over all its envs)
     her_future_cap: int = 150
+    # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)
+    encoder_features: int = 50
+    encoder_filters: int = 32
+    encoder_strides: tuple = (2, 2, 2, 1)
     # --- agent (traced)
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
@@ -84,6 +90,8 @@ class Config:
     goal_convergence: bool = True  # False: alpha = 0 ("without goal convergence")
     landmarks: str = "codes"  # codes | replay ("landmarks from replay buffer")
     replay_candidates: int = 2048
+    landmark_candidates: int = 2048  # image envs: recent observations scanned per rebuild for
+    # each code's stored landmark (a real observation quantised to it)
     # --- run
     seed: int = 0
     seeds: int = 1
@@ -101,6 +109,11 @@ class Config:
 
 
 FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+
+
+def is_image_env(name: str) -> bool:
+    """The -Viz envs observe images (their success test reads the underlying states)."""
+    return name.endswith("-Viz")
 
 
 def _coerce(name: str, value: Any) -> Any:
@@ -202,9 +215,23 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
               "num_codes", "code_dim", "vq_buffer_size", "vq_batch_size", "max_nodes",
               "max_waypoints", "graph_every", "top_k", "seeds", "actor_every", "target_every",
               "her_future_cap", "kde_samples", "checkpoint_every", "plot_every",
-              "replay_candidates"):
+              "replay_candidates", "image_size", "encoder_features", "encoder_filters",
+              "landmark_candidates"):
         need(getattr(cfg, f) > 0, f, "must be a positive integer")
     need(cfg.random_episodes >= 0, "random_episodes", "must be >= 0")
+    need(cfg.horizon >= 0, "horizon", "must be >= 0 (0: the env's own)")
+    need(len(cfg.encoder_strides) > 0 and all(v > 0 for v in cfg.encoder_strides),
+         "encoder_strides", "needs positive strides")
+    if is_image_env(cfg.env):
+        need(cfg.image_size % 16 == 0, "image_size",
+             "must be a multiple of 16 (the conv VQ-VAE halves it four times)")
+        need(cfg.goal_noise == 0, "goal_noise",
+             "must be 0 for image envs (curriculum goals are stored images; paper: no noise)")
+        need(cfg.landmarks == "codes", "landmarks",
+             "must be 'codes' for image envs (the replay-landmark ablation is state-only)")
+        need(cfg.vq_buffer_size <= cfg.buffer_size, "vq_buffer_size",
+             f"must not exceed buffer_size={cfg.buffer_size} for image envs (the VQ buffer is "
+             "the recent end of the RL buffer)")
     need(cfg.agent in ("auto", "td3", "sac"), "agent", "must be 'td3', 'sac' or 'auto'")
     need(cfg.landmarks in ("codes", "replay"), "landmarks", "must be 'codes' or 'replay'")
     need(len(cfg.hidden) > 0 and all(h > 0 for h in cfg.hidden), "hidden", "needs positive sizes")

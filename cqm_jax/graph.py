@@ -43,6 +43,7 @@ class Plan:
     count: jax.Array  # () int32 number of used entries (>= 1, the last one is the goal)
     reachable: jax.Array  # () bool the goal itself is reachable through the graph
     geodesic_length: jax.Array  # () total temporal distance of the planned route
+    node_idx: jax.Array = None  # (W,) int32 graph node of each waypoint, -1 for goal entries
 
 
 def _clean(d: jax.Array) -> jax.Array:
@@ -275,7 +276,8 @@ def plan_path(graph: GraphState, start_obs: jax.Array, goal_obs: jax.Array, dist
     waypoints = jnp.where(_rows(is_node, nodes), nodes[pad_path], goal_obs[None])
     budgets = jnp.where(is_node, hop_len, jnp.where(slot == n_path, goal_budget, 0.0))
     return Plan(waypoints=waypoints, budgets=budgets, count=n_path + 1,
-                reachable=reachable, geodesic_length=length)
+                reachable=reachable, geodesic_length=length,
+                node_idx=jnp.where(is_node, pad_path, -1).astype(jnp.int32))
 
 
 def landmarks_from_replay(vq, vq_state, replay_obs: jax.Array) -> tuple[jax.Array, jax.Array]:

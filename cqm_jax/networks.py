@@ -11,6 +11,12 @@ space) and works on any number of leading batch dimensions: `nn.Dense` acts on t
   tanh, as a `distrax.Transformed` distribution in the *normalised* action space [-1, 1]^d (so its
   log-probabilities, and hence SAC's target entropy -d, do not depend on the env's action scale);
   the agent maps samples to [low, high] with `unnormalise_action`.
+- `PixelEncoder` (image envs): uint8 images -> features, the DrQ / SAC-AE conv encoder (Yarats et
+  al. 2021, 2019): 3x3 convolutions of `filters` channels with the given strides, then Dense,
+  LayerNorm and tanh. Pixels become floats in [-0.5, 0.5] inside the network (buffers keep uint8).
+- `EncodedTwinCritic` (image envs): a `PixelEncoder` and a `TwinCritic` on `(enc(o), enc(g), a)`;
+  `encode` and `q` are separate methods so a caller can encode each image once and reuse the
+  features for many pairs (landmark graphs) or for the actor (which reads them detached).
 """
 
 from __future__ import annotations
@@ -109,3 +115,41 @@ class TanhGaussianActor(nn.Module):
     def mode(dist: distrax.Transformed):
         """Deterministic action tanh(mu) of a distribution built by this module."""
         return jnp.tanh(dist.distribution.loc)
+
+
+class PixelEncoder(nn.Module):
+    """DrQ / SAC-AE style conv encoder: (..., H, W, C) uint8 -> (..., features) in [-1, 1]."""
+
+    features: int = 50
+    filters: int = 32
+    strides: Sequence[int] = (2, 2, 2, 1)
+
+    @nn.compact
+    def __call__(self, images):
+        x = images.astype(jnp.float32) / 255.0 - 0.5
+        for s in self.strides:
+            x = nn.relu(nn.Conv(self.filters, (3, 3), strides=(s, s), padding="SAME")(x))
+        x = x.reshape(x.shape[:-3] + (-1,))
+        return jnp.tanh(nn.LayerNorm()(nn.Dense(self.features)(x)))
+
+
+class EncodedTwinCritic(nn.Module):
+    """Twin Q on images: ``q(encode(o), encode(g), a)``; ``__call__`` does both (for init)."""
+
+    hidden: Sequence[int] = (256, 256, 256)
+    features: int = 50
+    filters: int = 32
+    strides: Sequence[int] = (2, 2, 2, 1)
+
+    def setup(self):
+        self.encoder = PixelEncoder(self.features, self.filters, tuple(self.strides))
+        self.heads = TwinCritic(tuple(self.hidden))
+
+    def encode(self, images):
+        return self.encoder(images)
+
+    def q(self, feat_obs, feat_goal, action):
+        return self.heads(feat_obs, feat_goal, action)
+
+    def __call__(self, obs, goal, action):
+        return self.q(self.encode(obs), self.encode(goal), action)

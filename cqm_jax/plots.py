@@ -69,3 +69,40 @@ def plot_graph(spec, nodes_xy, node_mask, edge_dist, goals_xy, goal_is_final, fi
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_curriculum_images(goal_images, goal_is_final, start_image, waypoint_images,
+                           waypoint_xy, path: str, title: str = "", max_goals: int = 16) -> None:
+    """Image envs (paper Fig. 6 right): the last curriculum goals as images (final goals
+    marked), and one planned route from a start image through its waypoint images to the
+    goal (the last entry), each captioned with the x-y of the state it shows."""
+    goal_images = np.asarray(goal_images)[:max_goals]
+    goal_is_final = np.asarray(goal_is_final, bool)[:max_goals]
+    waypoint_images, waypoint_xy = np.asarray(waypoint_images), np.asarray(waypoint_xy)
+    n_cols = max(len(goal_images), len(waypoint_images) + 1, 1)
+    n_cols = min(n_cols, 16)
+    rows_g = -(-len(goal_images) // n_cols)
+    rows_w = -(-(len(waypoint_images) + 1) // n_cols)
+    n_rows = rows_g + rows_w
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(1.2 * n_cols, 1.45 * n_rows), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for k, (img, fin) in enumerate(zip(goal_images, goal_is_final)):
+        ax = axes[k // n_cols, k % n_cols]
+        ax.imshow(img, interpolation="nearest")
+        ax.set_title("final" if fin else f"goal {k}", fontsize=7, color="tab:red" if fin else "k")
+    seq = [np.asarray(start_image)] + list(waypoint_images)
+    for k, img in enumerate(seq):
+        ax = axes[rows_g + k // n_cols, k % n_cols]
+        ax.imshow(img, interpolation="nearest")
+        if k == 0:
+            cap = "start"
+        else:
+            x, y = waypoint_xy[k - 1]
+            cap = f"{'goal' if k == len(seq) - 1 else k} ({x:.0f},{y:.0f})"
+        ax.set_title(cap, fontsize=7)
+    fig.suptitle(f"{title}\ncurriculum goals (top) and one planned route to the final goal "
+                 "(bottom)", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -34,6 +34,12 @@ FIELD_HELP = {
     "env_steps": "env steps to collect per member (seed or sweep point)",
     "num_envs": "parallel envs per member (E): episodes per iteration",
     "iters_per_chunk": "CQM iterations per compiled chunk (host logs between chunks)",
+    "horizon": "episode length override (0: the env's own, as the paper)",
+    "image_size": "image envs: image side in pixels (multiple of 16; paper 64)",
+    "encoder_features": "image envs: critic conv-encoder output features",
+    "encoder_filters": "image envs: critic conv-encoder channels per layer",
+    "encoder_strides": "image envs: critic conv-encoder strides, one per 3x3 layer",
+    "landmark_candidates": "image envs: recent observations scanned per rebuild for landmarks",
     "hidden": "actor/critic hidden sizes, e.g. 256,256,256",
     "batch_size": "RL minibatch size", "buffer_size": "RL replay capacity in transitions",
     "updates_per_step": "gradient steps per env step collected (paper: 1)",
@@ -161,16 +167,40 @@ def _rows_of(metrics: dict, labels: list[str]) -> list[dict]:
     return rows
 
 
+def make_env(cfg: Config):
+    """The config's env: image side for -Viz envs, and the horizon override if set."""
+    kw = {}
+    if config_lib.is_image_env(cfg.env):
+        kw["image_size"] = cfg.image_size
+    if cfg.horizon:
+        kw["horizon"] = cfg.horizon
+    return envs_mjx.make(cfg.env, **kw)
+
+
+def state_bytes(abstract_state) -> dict:
+    """Device bytes of a RunState per member: the whole member state and its RL buffer."""
+    def total(tree):
+        return sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)
+                   if not jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key))
+    m = abstract_state.members
+    n = jax.tree.leaves(m)[0].shape[0]
+    return {"member": total(m) // n, "rl_buffer": total(m.buffer) // n}
+
+
 def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_bar: bool = True,
         max_chunks: int | None = None, time_limit: float | None = None) -> dict:
     """Train; returns a summary dict. ``max_chunks`` (tests) or ``time_limit`` (seconds of wall
     time, compile included) stop early, with a checkpoint; ``--resume`` continues."""
     from cqm_jax import plots
-    env = envs_mjx.make(cfg.env)
+    env = make_env(cfg)
     config_lib.validate(cfg, env.horizon)
     labels, hp = members_of(cfg, sweeps)
     trainer = make_train(cfg, env, n_members=len(labels))
     sizes = trainer.sizes
+    nbytes = state_bytes(jax.eval_shape(trainer.init, jax.random.key(cfg.seed)))
+    print(f"[cqm] device state per member: {nbytes['member'] / 2**30:.2f} GiB (RL buffer "
+          f"{nbytes['rl_buffer'] / 2**30:.2f} GiB); {len(labels)} member(s): "
+          f"{len(labels) * nbytes['member'] / 2**30:.2f} GiB", flush=True)
     os.makedirs(run_dir, exist_ok=True)
     ckpt_dir = os.path.join(run_dir, "checkpoints")
     metrics_path = os.path.join(run_dir, "metrics.jsonl")
@@ -189,7 +219,9 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
             f.writelines(kept)
         rows_all = [json.loads(line) for line in kept]
     else:
-        state = init_fn(key)
+        # committed like a restored state, so both lower to the same program (no recompile on
+        # resume, and a persistent compilation cache serves either)
+        state = jax.device_put(init_fn(key), state_sh)
         start, rows_all = 0, []
         open(metrics_path, "w").close()
         ckpt.write_json_atomic(os.path.join(run_dir, "config.json"),
@@ -276,12 +308,28 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
 
 def _draw(plots, trainer, state, rows, labels, run_dir):
     plots.plot_curves(rows, labels, os.path.join(run_dir, "curves.png"))
-    m = jax.device_get(jax.tree.map(lambda x: x[0], state.members))
+    m0 = jax.tree.map(lambda x: x[0], state.members)
+    m = jax.device_get(m0)
     env = trainer.env
-    plots.plot_graph(env.spec, env.xy(m.graph.nodes), m.graph.node_mask, m.graph.edge_dist,
+    title = f"{env.name} {labels[0]} at {rows[-1]['env_steps']:,} env steps"
+    # image envs: landmarks drawn at the states their stored images show
+    nodes = (m.images.landmarks.state[np.maximum(m.graph.node_code, 0)] if trainer.image
+             else m.graph.nodes)
+    plots.plot_graph(env.spec, env.xy(nodes), m.graph.node_mask, m.graph.edge_dist,
                      env.xy(m.last_goals), m.last_is_final, env.xy(env.final_goals),
-                     os.path.join(run_dir, "graph.png"),
-                     title=f"{env.name} {labels[0]} at {rows[-1]['env_steps']:,} env steps")
+                     os.path.join(run_dir, "graph.png"), title=title)
+    if trainer.image:
+        if "example_plan" not in _JIT_CACHE or _JIT_CACHE["example_plan"][0] is not trainer:
+            _JIT_CACHE["example_plan"] = (trainer, jax.jit(trainer.example_plan))
+        key = jax.random.fold_in(jax.random.key(trainer.cfg.seed), rows[-1]["env_steps"])
+        start, wps, count, wp_states = jax.device_get(_JIT_CACHE["example_plan"][1](m0, key))
+        plots.plot_curriculum_images(
+            m.images.last_goal_images, m.last_is_final, start, wps[:int(count)],
+            env.xy(wp_states[:int(count)]), os.path.join(run_dir, "curriculum_goals.png"),
+            title=title)
+
+
+_JIT_CACHE: dict = {}  # the jitted example_plan of the current trainer (plots)
 
 
 def main(argv=None) -> int:
@@ -299,7 +347,7 @@ def main(argv=None) -> int:
             if cfg.env not in envs_mjx.list_envs():
                 raise ValueError(f"env: unknown name {cfg.env!r}; known envs: {envs_mjx.list_envs()}")
             run_dir = args.run_dir or os.path.join("runs", f"{cfg.env}-{time.strftime('%Y%m%d-%H%M%S')}")
-        config_lib.validate(cfg, envs_mjx.make(cfg.env).horizon)
+        config_lib.validate(cfg, make_env(cfg).horizon)
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -17,6 +17,16 @@ One CQM iteration (paper Algorithm 1, SPEC section 2) for the E parallel envs of
 The loop grows from the plain HER baseline (``cqm_jax.baseline``): its rollout and update
 steps are reused, and ``curriculum=False`` is exactly that baseline's final-goal training.
 
+Image envs (-Viz; see docs/VISION.md): the agent's critics encode images (``agents``), the RL
+buffer keeps each image with its state (``buffer.ImageBuffer``) and its recent end is the VQ
+buffer, the VQ-VAE is the conv one (latent 32), and the landmarks are stored real observations:
+per code, an observation quantised to it (image and state), refreshed at every rebuild
+(``LandmarkState``; paper App. D "Vision-based Goal-Reaching Tasks"). Curriculum goals are those
+images (no noise); the success test, waypoint test and the curriculum-distance metric read their
+states. Graph distances go through ``agent.embed`` so that each image is encoded once per graph.
+The KDE of Eq. 6 runs on VQ latents z_e: final-goal examples rendered by the env and recent
+observations, both encoded.
+
 Members are vmapped; the iteration counter is shared by all members and kept outside the
 vmapped axis (``RunState.iteration``), so that "every M iterations" and "random phase" are
 real branches of the compiled program rather than selects evaluated for every member.
@@ -31,12 +41,13 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from cqm_jax import config as config_lib
 from cqm_jax import curriculum as curr_lib
 from cqm_jax import graph as graph_lib
 from cqm_jax import waypoints as wp_lib
 from cqm_jax.agents import AgentState, make_agent
-from cqm_jax.baseline import make_baseline
-from cqm_jax.buffer import BufferState, make_buffer
+from cqm_jax.baseline import is_image_env, make_baseline
+from cqm_jax.buffer import BufferState, make_buffer, make_image_buffer
 from cqm_jax.config import TRACED, Config, derived, validate
 from cqm_jax.vqvae import VQState, make_vqvae
 
@@ -49,6 +60,21 @@ class VQBufferState:
 
 
 @struct.dataclass
+class LandmarkState:
+    """Image envs: one stored real observation per VQ code (the landmark of that code)."""
+
+    image: jax.Array  # (K, *image_shape) uint8
+    state: jax.Array  # (K, state_size) float32 the state the image shows
+    filled: jax.Array  # (K,) bool, the code has a landmark that quantises to it
+
+
+@struct.dataclass
+class ImageMemberState:
+    landmarks: LandmarkState
+    last_goal_images: jax.Array  # (E, *image_shape) uint8 goals of the last iteration (plots)
+
+
+@struct.dataclass
 class MemberState:
     """Everything one member (seed / sweep point) learns; vmapped over members."""
 
@@ -56,13 +82,15 @@ class MemberState:
     agent: AgentState
     buffer: BufferState
     vq: VQState
-    vq_buffer: VQBufferState
+    vq_buffer: VQBufferState | None  # None for image envs (the RL buffer's recent end)
     graph: graph_lib.GraphState
     curriculum: curr_lib.CurriculumState
     alpha: jax.Array  # () mixture weight of Eq. 6
     kl: jax.Array  # () last KL(p_gf || p_ag)
-    last_goals: jax.Array  # (E, obs_size) goals handed out in the last iteration (for plots)
+    last_goals: jax.Array  # (E, obs_size) goals handed out in the last iteration (for plots);
+    # image envs: their states (E, state_size)
     last_is_final: jax.Array  # (E,) bool, whether each was the final goal
+    images: ImageMemberState | None = None  # image envs only
 
 
 @struct.dataclass
@@ -93,6 +121,7 @@ class Trainer:
     baseline: Any
     sizes: dict
     n_members: int
+    image: bool = False  # image observations (-Viz envs)
 
     # ------------------------------------------------------------------ init
     def init_member(self, key: jax.Array) -> MemberState:
@@ -100,6 +129,21 @@ class Trainer:
         k_agent, k_vq, k_run = jax.random.split(key, 3)
         obs_size = env.observation_size
         n_vq = self.sizes["vq_buffer_episodes"]
+        if self.image:
+            shape, k, n = tuple(env.observation_shape), cfg.num_codes, cfg.num_envs
+            lm = LandmarkState(image=jnp.zeros((k,) + shape, jnp.uint8),
+                               state=jnp.zeros((k, env.state_size), jnp.float32),
+                               filled=jnp.zeros((k,), bool))
+            return MemberState(
+                key=k_run, agent=self.agent.init(k_agent), buffer=self.buffer.init(),
+                vq=self.vq.init(k_vq), vq_buffer=None,
+                graph=graph_lib.empty_graph(self.max_nodes, shape, jnp.uint8),
+                curriculum=curr_lib.init_curriculum(k),
+                alpha=jnp.float32(0.0), kl=jnp.float32(jnp.inf),
+                last_goals=jnp.zeros((n, env.state_size), jnp.float32),
+                last_is_final=jnp.ones((n,), bool),
+                images=ImageMemberState(landmarks=lm,
+                                        last_goal_images=jnp.zeros((n,) + shape, jnp.uint8)))
         return MemberState(
             key=k_run, agent=self.agent.init(k_agent), buffer=self.buffer.init(),
             vq=self.vq.init(k_vq),
@@ -157,13 +201,21 @@ class Trainer:
     def _rollout(self, m: MemberState, key, hp, state0, random_phase, explore):
         """Steps 2-3: plan from each env's o_0 to its goal (``state0.goal``), follow waypoints."""
         env, n = self.env, self.cfg.num_envs
-        plan = self._plan(m, state0.obs, state0.goal)
+        if self.image:
+            plan, wp_states = self._plan_image(m, state0.obs, state0.goal, state0.goal_state)
+        else:
+            plan = self._plan(m, state0.obs, state0.goal)
         # TemporalDist counts a goal first reached on step n as n - 1 (rewards are r(o_{t+1}, g)),
         # so a waypoint's step budget is its distance + 1.
         plan = plan.replace(budgets=plan.budgets + 1.0)
+        advance = jax.vmap(wp_lib.advance_waypoint, (0, 0, 0, None))
 
         def goal_fn(wp, obs, _task_goal, _t):
-            return jax.vmap(wp_lib.advance_waypoint, (0, 0, 0, None))(wp, obs, plan, env.goal_reached)
+            if not self.image:
+                return advance(wp, obs, plan, env.goal_reached)
+            # images: the waypoint test reads the states, the policy the waypoint images
+            wp, _ = advance(wp, obs, plan.replace(waypoints=wp_states), env.goal_reached)
+            return wp, plan.waypoints[jnp.arange(n), wp.index]
 
         wp0 = jax.vmap(lambda _: wp_lib.init_waypoints())(jnp.arange(n))
         ro = self.baseline.rollout(m.agent, key, hp, random_actions=random_phase,
@@ -171,8 +223,127 @@ class Trainer:
                                    explore=explore)
         return ro, plan
 
+    # ------------------------------------------------------------------ image pieces
+    def _node_states(self, m: MemberState):
+        """(N, state_size) states of the graph's nodes (their codes' landmarks)."""
+        return m.images.landmarks.state[jnp.maximum(m.graph.node_code, 0)]
+
+    def _embedded(self, m: MemberState):
+        """The graph with its node images replaced by ``agent.embed`` vectors (each node image
+        encoded once) and the matching distance callable."""
+        ge = m.graph.replace(nodes=self.agent.embed(m.agent, m.graph.nodes))
+        return ge, lambda a, b: self.agent.distance_from_embeddings(m.agent, a, b)
+
+    def _choose_goals_image(self, m: MemberState, key, hp, state0, random_phase):
+        """Step 1 for images: a landmark (image and state) by Eq. 5, the final goal with
+        probability alpha. Returns (goal images, goal states, is_final)."""
+        cfg, n = self.cfg, self.cfg.num_envs
+        final_img, final_state = state0.goal, state0.goal_state
+        if not cfg.curriculum:
+            return final_img, final_state, jnp.ones((n,), bool)
+        k_pick, k_mix = jax.random.split(key)
+        ge, dist = self._embedded(m)
+        e0 = self.agent.embed(m.agent, state0.obs)
+        d_start = jax.vmap(lambda e: graph_lib.geodesic_from_start(ge, e, dist, cfg.use_graph))(e0)
+        g = m.graph
+        eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
+        node_states = self._node_states(m)
+        pick = lambda k, d: curr_lib.sample_curriculum_goal(k, node_states, g.node_mask, d, eta,
+                                                            cfg.top_k, hp["reachable_only"])
+        state_c, idx = jax.vmap(pick)(jax.random.split(k_pick, n), d_start)
+        img_c = g.nodes[jnp.maximum(idx, 0)]
+        use_final = (jax.random.uniform(k_mix, (n,)) < m.alpha) | (idx < 0) | random_phase
+        img = jnp.where(use_final[:, None, None, None], final_img, img_c)
+        return img, jnp.where(use_final[:, None], final_state, state_c), use_final
+
+    def _plan_image(self, m: MemberState, obs0, goal_img, goal_state):
+        """Plans on embeddings; returns the plan with waypoint *images* and their states
+        (B, W, state_size) (graph nodes' landmark states, then the goal's)."""
+        cfg = self.cfg
+        ge, dist = self._embedded(m)
+        e0, eg = self.agent.embed(m.agent, obs0), self.agent.embed(m.agent, goal_img)
+        plan = jax.vmap(lambda o, g: graph_lib.plan_path(ge, o, g, dist, cfg.max_waypoints,
+                                                         cfg.planning))(e0, eg)
+        is_node = plan.node_idx >= 0
+        safe = jnp.maximum(plan.node_idx, 0)
+        imgs = jnp.where(is_node[..., None, None, None], m.graph.nodes[safe], goal_img[:, None])
+        states = jnp.where(is_node[..., None], self._node_states(m)[safe], goal_state[:, None])
+        return plan.replace(waypoints=imgs), states
+
+    @staticmethod
+    def _with_goal(state0, goal_img, goal_state):
+        """Hand image envs a goal: its image (what the policy reads) and its state (what the
+        success test reads; ``VisionState.inner.goal``)."""
+        return state0.replace(goal=goal_img, inner=state0.inner.replace(goal=goal_state))
+
+    def _refresh_landmarks(self, lm: LandmarkState, vq: VQState, key, cand_img, cand_state):
+        """Per code, a random candidate quantised to it (new); else the old landmark if it
+        still quantises to its code; else the code has none (``filled`` False)."""
+        k = self.cfg.num_codes
+        m = cand_img.shape[0]
+        codes = self._quantize(vq, cand_img)
+        u = jax.random.uniform(key, (m,))
+        best = jax.ops.segment_max(u, codes, num_segments=k)
+        winner = jax.ops.segment_max(jnp.where(u == best[codes], jnp.arange(m), -1), codes,
+                                     num_segments=k)
+        new = winner >= 0
+        w = jnp.maximum(winner, 0)
+        still = lm.filled & (self._quantize(vq, lm.image) == jnp.arange(k))
+        return LandmarkState(image=jnp.where(new[:, None, None, None], cand_img[w], lm.image),
+                             state=jnp.where(new[:, None], cand_state[w], lm.state),
+                             filled=new | still)
+
+    def _quantize(self, vq: VQState, images):
+        return self._map_chunks(lambda x: self.vq.quantize(vq, x)[0], images)
+
+    def _vq_latents(self, vq: VQState, images):
+        return self._map_chunks(lambda x: self.vq.encode(vq, x), images)
+
+    @staticmethod
+    def _map_chunks(fn, x, chunk: int = 512):
+        """fn over the rows of x, ``chunk`` rows at a time (bounded conv activations)."""
+        return jax.lax.map(fn, x, batch_size=min(chunk, x.shape[0]))
+
+    def _rebuild_image(self, m: MemberState, key, hp) -> MemberState:
+        """Step 5 for images: alpha from the KDE KL on VQ latents (final-goal examples rendered
+        and encoded vs recent observations encoded), dead-code resampling, landmark refresh,
+        graph over the landmark images, count reset."""
+        cfg, env = self.cfg, self.env
+        k_kde, k_res, k_cand, k_rs, k_gf, k_lm = jax.random.split(key, 6)
+        achieved, _ = self._recent(m, k_kde, cfg.kde_samples)
+        final = env.render_state(env.final_goal_samples(k_gf, cfg.kde_samples))
+        kl = curr_lib.kde_kl(self._vq_latents(m.vq, final), self._vq_latents(m.vq, achieved),
+                             hp["kde_bandwidth"])
+        alpha = curr_lib.mixture_alpha(kl, hp["beta"], hp["kappa"]) if cfg.goal_convergence else 0.0
+        recent, _ = self._recent(m, k_res, min(cfg.kde_samples, 4096))
+        vq = self.vq.resample_dead_codes(m.vq, recent, k_rs, usage=m.curriculum.counts)
+        cand_img, cand_state = self._recent(m, k_cand, cfg.landmark_candidates)
+        lm = self._refresh_landmarks(m.images.landmarks, vq, k_lm, cand_img, cand_state)
+        emb = self.agent.embed(m.agent, lm.image)
+        pairwise = lambda a, b: self.agent.distance_from_embeddings(m.agent, a[:, None], b[None])
+        g = graph_lib.build_graph(emb, lm.filled, pairwise, self.max_nodes, hp["cutoff"],
+                                  cand_codes=jnp.arange(cfg.num_codes, dtype=jnp.int32))
+        safe = jnp.maximum(g.node_code, 0)
+        g = g.replace(nodes=jnp.where(g.node_mask[:, None, None, None], lm.image[safe], 0)
+                      .astype(jnp.uint8))
+        return m.replace(vq=vq, graph=g, alpha=jnp.asarray(alpha, jnp.float32), kl=kl,
+                         curriculum=curr_lib.reset_counts(m.curriculum),
+                         images=m.images.replace(landmarks=lm))
+
+    def example_plan(self, m: MemberState, key):
+        """One planned route from a reset to a final goal, for plots (paper Fig. 6 right):
+        (start image, waypoint images (W, ...), number used, their states (W, state_size))."""
+        s0 = jax.vmap(self.env.reset)(key[None])
+        plan, states = self._plan_image(m, s0.obs, s0.goal, s0.goal_state)
+        return s0.obs[0], plan.waypoints[0], plan.count[0], states[0]
+
+    # ------------------------------------------------------------------ storage
     def _store(self, m: MemberState, ro) -> MemberState:
         """Step 4: RL buffer, VQ buffer, visit counts of the codes of the new observations."""
+        if self.image:  # the VQ buffer is the RL buffer's recent end: nothing to copy
+            buf = self.baseline.store(m.buffer, ro)
+            codes = self._quantize(m.vq, ro.obs.reshape((-1,) + ro.obs.shape[2:]))
+            return m.replace(buffer=buf, curriculum=curr_lib.update_counts(m.curriculum, codes))
         buf = self.buffer.add(m.buffer, ro.obs, ro.actions, ro.goals)
         vb = m.vq_buffer
         n_vq, n = vb.obs.shape[0], ro.obs.shape[0]
@@ -182,6 +353,12 @@ class Trainer:
         codes, _ = self.vq.quantize(m.vq, ro.obs.reshape(-1, ro.obs.shape[-1]))
         cs = curr_lib.update_counts(m.curriculum, codes)
         return m.replace(buffer=buf, vq_buffer=vb, curriculum=cs)
+
+    def _recent(self, m: MemberState, key, n: int):
+        """``n`` recent observations (VQ buffer) and, for images, their states (else None)."""
+        if self.image:
+            return self.buffer.sample_recent(m.buffer, key, n, self.sizes["vq_buffer_episodes"])
+        return self._recent_obs(m.vq_buffer, key, n), None
 
     def _recent_obs(self, vb: VQBufferState, key, n: int):
         """``n`` observations drawn uniformly from the filled part of the VQ buffer."""
@@ -196,7 +373,10 @@ class Trainer:
         cfg = self.cfg
         k_kde, k_res, k_cand, k_rs, k_gf = jax.random.split(key, 5)
         achieved = self._recent_obs(m.vq_buffer, k_kde, cfg.kde_samples)
-        final = self.env.final_goal_samples(k_gf, cfg.kde_samples)
+        # final-goal examples: other recent observations moved into the success disc
+        k_like, k_gf = jax.random.split(k_gf)
+        like = self._recent_obs(m.vq_buffer, k_like, cfg.kde_samples)
+        final = self.env.final_goal_samples(k_gf, cfg.kde_samples, like=like)
         kl = curr_lib.kde_kl(final, achieved, hp["kde_bandwidth"])
         alpha = curr_lib.mixture_alpha(kl, hp["beta"], hp["kappa"]) if cfg.goal_convergence else 0.0
         recent = self._recent_obs(m.vq_buffer, k_res, min(cfg.kde_samples, 4096))
@@ -213,14 +393,14 @@ class Trainer:
         return m.replace(vq=vq, graph=g, alpha=jnp.asarray(alpha, jnp.float32), kl=kl,
                          curriculum=curr_lib.reset_counts(m.curriculum))
 
-    def _vq_updates(self, vq: VQState, vb: VQBufferState, key, hp):
+    def _vq_updates(self, m: MemberState, key, hp):
         cfg = self.cfg
 
         def step(s, k):
-            batch = self._recent_obs(vb, k, cfg.vq_batch_size)
+            batch, _ = self._recent(m, k, cfg.vq_batch_size)
             return self.vq.update(s, batch, hp["vq_lr"])
 
-        vq, met = jax.lax.scan(step, vq, jax.random.split(key, self.sizes["vq_updates_per_iter"]))
+        vq, met = jax.lax.scan(step, m.vq, jax.random.split(key, self.sizes["vq_updates_per_iter"]))
         return vq, jax.tree.map(jnp.mean, met)
 
     # ------------------------------------------------------------------ one iteration
@@ -231,16 +411,25 @@ class Trainer:
         key, k_goal, k_roll, k_rb, k_upd, k_vq, k_eval, k_reset = jax.random.split(m.key, 8)
         random_phase = it < self.sizes["random_iters"]
         state0 = self._reset(k_reset)  # final goals drawn by the env
-        goals, is_final = self._choose_goals(m, k_goal, hp, state0.obs, state0.goal, random_phase)
-        ro, plan = self._rollout(m, k_roll, hp, state0.replace(goal=goals), random_phase,
-                                 explore=True)
+        if self.image:
+            goal_img, goals, is_final = self._choose_goals_image(m, k_goal, hp, state0,
+                                                                 random_phase)
+            start = self._with_goal(state0, goal_img, goals)
+        else:
+            goals, is_final = self._choose_goals(m, k_goal, hp, state0.obs, state0.goal,
+                                                 random_phase)
+            start = state0.replace(goal=goals)
+        ro, plan = self._rollout(m, k_roll, hp, start, random_phase, explore=True)
         m = self._store(m, ro)
-        m = jax.lax.cond(rebuild, lambda mm: self._rebuild(mm, k_rb, hp), lambda mm: mm, m)
+        rebuild_fn = self._rebuild_image if self.image else self._rebuild
+        m = jax.lax.cond(rebuild, lambda mm: rebuild_fn(mm, k_rb, hp), lambda mm: mm, m)
         n_upd = self.sizes["updates_per_iter"]
         agent, upd = self.baseline.update_steps(m.agent, m.buffer, k_upd, hp, n_upd,
                                                 cfg.batch_size, first_step=it * n_upd)
-        vq, vq_met = self._vq_updates(m.vq, m.vq_buffer, k_vq, hp)
+        vq, vq_met = self._vq_updates(m, k_vq, hp)
         m = m.replace(key=key, agent=agent, vq=vq, last_goals=goals, last_is_final=is_final)
+        if self.image:
+            m = m.replace(images=m.images.replace(last_goal_images=goal_img))
         k_eval_reset, k_eval_roll = jax.random.split(k_eval)
         ev, _ = self._rollout(m, k_eval_roll, hp, self._reset(k_eval_reset), jnp.asarray(False),
                               explore=False)
@@ -288,12 +477,25 @@ def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:
     """Bind config and env into a :class:`Trainer` (validates the config first)."""
     validate(cfg, env.horizon)
     sizes = derived(cfg, env.horizon)
+    image = is_image_env(env)
+    shape = tuple(env.observation_shape) if image else None
+    if image != config_lib.is_image_env(cfg.env):
+        raise ValueError(f"env: {env!r} and config env {cfg.env!r} disagree on image observations")
     agent = make_agent(cfg.agent_kind, env.observation_size, env.action_size, env.action_low,
                        env.action_high, hidden=cfg.hidden, gamma=cfg.gamma,
-                       actor_every=cfg.actor_every, target_every=cfg.target_every)
-    buffer = make_buffer(cfg.buffer_size, env.horizon, env.observation_size, env.action_size)
-    vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, cfg.vq_hidden)
+                       actor_every=cfg.actor_every, target_every=cfg.target_every,
+                       image_shape=shape, encoder_features=cfg.encoder_features,
+                       encoder_filters=cfg.encoder_filters,
+                       encoder_strides=tuple(cfg.encoder_strides))
+    if image:
+        buffer = make_image_buffer(cfg.buffer_size, env.horizon, shape, env.state_size,
+                                   env.action_size)
+        vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, encoder="conv",
+                        image_shape=shape)
+    else:
+        buffer = make_buffer(cfg.buffer_size, env.horizon, env.observation_size, env.action_size)
+        vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, cfg.vq_hidden)
     baseline = make_baseline(env, agent, buffer, cfg.num_envs, sizes["updates_per_iter"],
                              cfg.batch_size, sizes["random_iters"], cfg.her_future_cap)
     return Trainer(cfg=cfg, env=env, agent=agent, buffer=buffer, vq=vq, baseline=baseline,
-                   sizes=sizes, n_members=n_members or cfg.seeds)
+                   sizes=sizes, n_members=n_members or cfg.seeds, image=image)

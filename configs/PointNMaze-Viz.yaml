@@ -1,0 +1,39 @@
+# PointNMaze-Viz: CQM on 64x64 ego-camera images (paper Sec. 5, Fig. 6; Appendix D tables).
+# Paper: TD3, batch 128 (IMG), 128 codes of latent 32, cutoff 5, no curriculum-goal noise ("-"),
+#   VQ buffer 1e4, beta -3, kappa 2e-3, critic 3 x 256, one gradient step per env step, M = 5.
+# Ours: num_envs 16, env_steps, iters_per_chunk, the critic encoder (DrQ / SAC-AE style conv,
+#   docs/VISION.md) and the RL buffer of 5e5 transitions instead of the paper's 2.5e6, so that 4
+#   seeds fit one 78 GB H100: per seed the image buffer is 2500 episodes x 201 steps x (12288 B
+#   image + 24 B state) + actions + one goal image per episode = 6.22e9 B (5.8 GiB); the rest of
+#   a member's state is ~0.03 GiB (5.82 GiB in all); 4 seeds 23.3 GiB (the trainer prints this
+#   count at start). Transients (rollouts, batches, chunked encodes) are well under 5 GiB.
+#   The VQ buffer (1e4) is the recent end of the RL buffer, not a copy.
+env: PointNMaze-Viz
+agent: td3
+image_size: 64
+env_steps: 1000000
+num_envs: 16
+iters_per_chunk: 2
+hidden: [256, 256, 256]
+batch_size: 128
+buffer_size: 500000
+updates_per_step: 1.0
+num_codes: 128
+code_dim: 32
+vq_batch_size: 128
+vq_updates_per_step: 1.0
+vq_buffer_size: 10000
+max_nodes: 300
+graph_every: 5
+top_k: 20
+cutoff: 5.0
+goal_noise: 0.0
+beta: -3.0
+kappa: 0.002
+kde_samples: 2000
+encoder_features: 50
+encoder_filters: 32
+encoder_strides: [2, 2, 2, 1]
+landmark_candidates: 2048
+checkpoint_every: 20
+plot_every: 5

@@ -1,0 +1,313 @@
+"""CQM on images (-Viz envs): the image buffer, the image agent, landmarks, the KDE on VQ
+latents, config validation, and a tiny -Viz run end to end that resumes bitwise.
+
+One config (``configs/tiny-viz.yaml``: 16x16 images, 20-step episodes, one seed) and, as in
+``test_train.py``, one Trainer and one set of jitted functions for every run of the module, so
+the chunk is traced and compiled once (~100 s on a loaded 2-core CPU: most of it is the MJX
+physics step and the ray caster, which the state tests pay too).
+"""
+
+import json
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cqm_jax import checkpoint as ckpt
+from cqm_jax import config as config_lib
+from cqm_jax import curriculum as curr_lib
+from cqm_jax import sharding, train
+from cqm_jax.agents import make_agent
+from cqm_jax.buffer import make_image_buffer
+from cqm_jax.trainer import LandmarkState, make_train
+
+CFG = config_lib.load_preset("tiny-viz")
+IMG = (CFG.image_size, CFG.image_size, 3)
+
+
+# ---- shared trainer / jit (see test_train.py) ----------------------------------------------------
+_TRAINERS, _JITTED = {}, {}
+_shard_train = sharding.shard_train
+
+
+def shared_make_train(cfg, env, n_members=None):
+    key = (cfg, n_members or cfg.seeds)
+    if key not in _TRAINERS:
+        _TRAINERS[key] = make_train(cfg, env, n_members)
+    return _TRAINERS[key]
+
+
+def shared_shard_train(trainer, key, hparams, devices=None):
+    if id(trainer) not in _JITTED:
+        _JITTED[id(trainer)] = (trainer, _shard_train(trainer, key, hparams, devices))
+    init_fn, chunk_fn, hp, state_sh, mesh = _JITTED[id(trainer)][1]
+    hparams = jax.device_put(hparams, jax.tree.map(lambda x: x.sharding, hp))
+    return init_fn, chunk_fn, hparams, state_sh, mesh
+
+
+@pytest.fixture(scope="module", autouse=True)
+def shared_jit():
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train, "make_train", shared_make_train)
+        mp.setattr(sharding, "shard_train", shared_shard_train)
+        yield
+
+
+@pytest.fixture(scope="module")
+def env():
+    return train.make_env(CFG)
+
+
+@pytest.fixture(scope="module")
+def trainer(env):
+    return shared_make_train(CFG, env, CFG.seeds)
+
+
+def _raw(x):
+    return np.asarray(jax.random.key_data(x) if ckpt._is_key(x) else x)
+
+
+def assert_same_state(a, b):
+    fa, ta = jax.tree_util.tree_flatten_with_path(a)
+    fb, tb = jax.tree_util.tree_flatten_with_path(b)
+    assert ta == tb
+    for (path, x), (_, y) in zip(fa, fb):
+        assert _raw(x).tobytes() == _raw(y).tobytes(), jax.tree_util.keystr(path)
+
+
+# ---- image buffer ----------------------------------------------------------------------------------
+def _coded_episodes(n_eps, h, start):
+    """Images whose every pixel is the step's global index mod 251, states [index, 0, ...]."""
+    idx = start + np.arange(n_eps * (h + 1)).reshape(n_eps, h + 1)
+    images = np.broadcast_to((idx % 251).astype(np.uint8)[..., None, None, None],
+                             (n_eps, h + 1) + IMG)
+    states = np.zeros((n_eps, h + 1, 6), np.float32)
+    states[..., 0] = idx
+    goal_idx = 10_000 + np.arange(n_eps) + start
+    goal = np.broadcast_to((goal_idx % 251).astype(np.uint8)[:, None, None, None], (n_eps,) + IMG)
+    goal_state = np.zeros((n_eps, 6), np.float32)
+    goal_state[:, 0] = goal_idx
+    return images, states, goal, goal_state
+
+
+def test_image_buffer_keeps_states_with_images_and_rewards_from_states():
+    h = 6
+    buf = make_image_buffer(capacity=4 * h, horizon=h, image_shape=IMG, state_size=6, action_size=2)
+    st = buf.init()
+    assert st.obs.dtype == jnp.uint8 and st.goal.dtype == jnp.uint8
+    for k in range(3):  # 6 episodes into a 4-episode ring
+        images, states, goal, goal_state = _coded_episodes(2, h, start=100 * k)
+        st = buf.add(st, images, states, jnp.zeros((2, h, 2)), goal, goal_state)
+    calls = []
+
+    def reward_fn(achieved, goal):  # a state-only reward: reads x (the index) of both
+        calls.append(achieved.shape)
+        return -jnp.abs(achieved[:, 0] - goal[:, 0])
+
+    batch, ep, t, fut, rel = jax.jit(
+        lambda s, k: buf.sample_her_with_indices(s, k, 256, 0.5, reward_fn, 3))(
+        st, jax.random.key(0))
+    b = jax.tree.map(np.asarray, batch)
+    rel = np.asarray(rel)
+    # each image is paired with the state it came from
+    for img, s in ((b.obs, b.obs_state), (b.next_obs, b.next_state), (b.goal, b.goal_state)):
+        np.testing.assert_array_equal(img[:, 0, 0, 0], (s[:, 0] % 251).astype(np.uint8))
+        assert (img == img[:, :1, :1, :1]).all()
+    np.testing.assert_array_equal(b.next_state[:, 0], b.obs_state[:, 0] + 1)
+    # relabelled goals come from the same episode's future, others are the episode's goal
+    step = np.asarray(fut) - np.asarray(t)
+    np.testing.assert_array_equal(b.goal_state[rel, 0], b.obs_state[rel, 0] + step[rel])
+    assert (b.goal_state[~rel, 0] >= 10_000).all()
+    assert 0.3 < rel.mean() < 0.7
+    # rewards from the states
+    np.testing.assert_allclose(b.reward, -np.abs(b.next_state[:, 0] - b.goal_state[:, 0]))
+    assert calls and calls[0][-1] == 6
+    # the oldest two episodes were overwritten; recent sampling reads the last episodes only
+    assert (b.obs_state[:, 0] >= 100).all()
+    imgs, states = buf.sample_recent(st, jax.random.key(1), 200, n_recent_episodes=2)
+    assert (np.asarray(states)[:, 0] >= 200).all()
+    np.testing.assert_array_equal(np.asarray(imgs)[:, 0, 0, 0],
+                                  (np.asarray(states)[:, 0] % 251).astype(np.uint8))
+
+
+# ---- image agent ---------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def image_agent():
+    agent = make_agent("td3", int(np.prod(IMG)), 2, [-1, -1], [1, 1], hidden=(16, 16),
+                       image_shape=IMG, encoder_features=8, encoder_filters=8,
+                       encoder_strides=(2, 2))
+    return agent, agent.init(jax.random.key(0))
+
+
+def test_pairwise_distance_encodes_each_image_once(image_agent):
+    agent, st = image_agent
+    n, m = 5, 7
+    a = jax.random.randint(jax.random.key(1), (n,) + IMG, 0, 256).astype(jnp.uint8)
+    b = jax.random.randint(jax.random.key(2), (m,) + IMG, 0, 256).astype(jnp.uint8)
+    pair = lambda x, y: agent.pairwise_temporal_distance(st, x, y)
+    d = jax.jit(pair)(a, b)
+    assert d.shape == (n, m) and bool(jnp.all(jnp.isfinite(d)))
+    # same numbers as the elementwise distance on broadcast images
+    direct = jax.jit(lambda x, y: agent.temporal_distance(st, x[:, None], y[None]))(a, b)
+    np.testing.assert_allclose(d, direct, rtol=1e-5, atol=1e-5)
+    # every convolution sees n or m images, never n * m
+    jaxpr = jax.make_jaxpr(pair)(a, b)
+    conv_batches = []
+
+    def walk(jp):
+        for eqn in jp.eqns:
+            if eqn.primitive.name == "conv_general_dilated":
+                conv_batches.append(int(np.prod(eqn.invars[0].aval.shape[:-3])))
+            for v in eqn.params.values():
+                for x in v if isinstance(v, (tuple, list)) else [v]:
+                    if hasattr(x, "eqns"):
+                        walk(x)
+                    elif hasattr(getattr(x, "jaxpr", None), "eqns"):
+                        walk(x.jaxpr)
+    walk(jaxpr.jaxpr)
+    assert conv_batches and set(conv_batches) <= {n, m}, conv_batches
+
+
+def test_image_update_trains_critic_encoders_actor_reads_detached(image_agent, env):
+    agent, st = image_agent
+    from cqm_jax.buffer import Batch
+    k = jax.random.split(jax.random.key(3), 4)
+    img = lambda kk: jax.random.randint(kk, (8,) + IMG, 0, 256).astype(jnp.uint8)
+    batch = Batch(obs=img(k[0]), action=jnp.zeros((8, 2)), next_obs=img(k[1]), goal=img(k[2]),
+                  reward=-jnp.ones(8))
+    from cqm_jax.baseline import default_baseline_hparams
+    hp = default_baseline_hparams("td3")
+    new, met = jax.jit(lambda s: agent.update(s, batch, batch, k[3], hp, jnp.int32(0)))(st)
+    assert all(bool(jnp.isfinite(v)) for v in met.values())
+    assert float(met["actor_updated"]) == 1.0
+    enc = lambda p: p["params"]["encoder"]
+    for old, upd in ((st.critic_params, new.critic_params), (st.graph_params, new.graph_params)):
+        moved = jax.tree.map(lambda x, y: bool(jnp.any(x != y)), enc(old), enc(upd))
+        assert all(jax.tree.leaves(moved)), "critic loss must train its encoder"
+    assert "encoder" not in new.actor_params["params"]  # the actor has no encoder of its own
+    # the actor loss sends no gradient into the critic's encoder
+    g = jax.jit(jax.grad(lambda cp: agent.actor_loss(st.actor_params, cp, st.log_alpha, batch.obs,
+                                                     batch.goal, k[0], hp)[0]))(st.critic_params)
+    assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in jax.tree.leaves(enc(g)))
+
+
+# ---- landmarks and KDE ---------------------------------------------------------------------------
+def test_landmark_of_each_code_is_a_real_observation_that_quantises_to_it(trainer, env):
+    k_states = jax.random.split(jax.random.key(4), 2)
+    xy = jax.random.uniform(k_states[0], (64, 2), minval=-2.0, maxval=10.0)
+    theta = jax.random.uniform(k_states[1], (64, 1), minval=-np.pi, maxval=np.pi)
+    states = jnp.concatenate([xy, theta, jnp.zeros((64, 3))], -1)
+    images = env.render_state(states)
+    vq = trainer.vq.init(jax.random.key(5))
+    k = CFG.num_codes
+    empty = LandmarkState(image=jnp.zeros((k,) + IMG, jnp.uint8), state=jnp.zeros((k, 6)),
+                          filled=jnp.zeros((k,), bool))
+    refresh = jax.jit(trainer._refresh_landmarks)
+    quantize = jax.jit(lambda v, x: trainer.vq.quantize(v, x)[0])
+    lm = refresh(empty, vq, jax.random.key(6), images, states)
+    codes = np.asarray(quantize(vq, images))
+    filled = np.asarray(lm.filled)
+    np.testing.assert_array_equal(filled, np.isin(np.arange(k), codes))
+    lm_codes = np.asarray(quantize(vq, lm.image))
+    np.testing.assert_array_equal(lm_codes[filled], np.arange(k)[filled])
+    # each landmark is one of the candidates, with that candidate's own state
+    for c in np.nonzero(filled)[0]:
+        j = np.nonzero((np.asarray(states) == np.asarray(lm.state[c])).all(1))[0]
+        assert len(j) >= 1 and (np.asarray(images[j[0]]) == np.asarray(lm.image[c])).all()
+    # with no candidate of a code left, an old landmark stays only while it still quantises to it
+    lm2 = refresh(lm, vq, jax.random.key(7), images[:1], states[:1])
+    assert int(jnp.sum(lm2.filled)) == int(jnp.sum(lm.filled))
+    vq_moved = vq.replace(codebook=jnp.roll(vq.codebook, 1, axis=0))
+    lm3 = refresh(lm, vq_moved, jax.random.key(7), images[:1], states[:1])
+    q3 = np.asarray(quantize(vq_moved, lm3.image))
+    f3 = np.asarray(lm3.filled)
+    np.testing.assert_array_equal(q3[f3], np.arange(k)[f3])
+
+
+def test_kde_on_vq_latents_is_finite_and_drops_when_achieved_covers_the_goal(trainer, env):
+    vq = trainer.vq.init(jax.random.key(8))
+    render = env.render_state  # eager: compiling the ray caster costs more than running it here
+    final = render(env.final_goal_samples(jax.random.key(9), 100))
+    g = jnp.asarray(env.final_goals[0])
+    near = env.final_goal_samples(jax.random.key(10), 100)  # states around the final goal
+    start = jnp.zeros((100, 6)).at[:, :2].set(
+        jax.random.uniform(jax.random.key(11), (100, 2), minval=-1.0, maxval=1.0)).at[:, 2].set(
+        jax.random.uniform(jax.random.key(12), (100,), minval=-np.pi, maxval=np.pi))
+    assert float(jnp.linalg.norm(g[:2])) > 5
+    lat = jax.jit(lambda x: trainer._vq_latents(vq, x))
+    z_final = lat(final)
+    assert z_final.shape == (100, CFG.code_dim)
+    bw = jnp.float32(CFG.kde_bandwidth)
+    kl = curr_lib.kde_kl
+    kl_far = kl(z_final, lat(render(start)), bw)
+    covered = jnp.concatenate([start[:50], near[:50]])
+    kl_cover = kl(z_final, lat(render(covered)), bw)
+    assert np.isfinite(float(kl_far)) and np.isfinite(float(kl_cover))
+    assert float(kl_cover) < float(kl_far)
+
+
+# ---- validation ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("field,value", [("goal_noise", 2.0), ("image_size", 20),
+                                         ("landmarks", "replay"), ("vq_buffer_size", 5000),
+                                         ("horizon", -1)])
+def test_bad_image_config_names_field_and_value(field, value):
+    bad = CFG.replace(**{field: value})
+    with pytest.raises(ValueError, match=rf"{field}:.*{value!r}"):
+        config_lib.validate(bad, 20)
+
+
+# ---- end to end and resume -----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def run_a(tmp_path_factory):
+    run_dir = str(tmp_path_factory.mktemp("viz_a"))
+    return run_dir, train.run(CFG, run_dir, {}, progress_bar=False)
+
+
+def test_tiny_viz_run_end_to_end(run_a, env, trainer):
+    run_dir, summary = run_a
+    sizes = config_lib.derived(CFG, env.horizon)
+    assert summary["chunks_done"] == sizes["n_chunks"] == 2
+    with open(os.path.join(run_dir, "metrics.jsonl")) as f:
+        rows = [json.loads(line) for line in f]
+    assert len(rows) == 2 * CFG.iters_per_chunk
+    for r in rows:
+        for k, v in r.items():
+            if k not in ("env_steps", "kl"):
+                assert all(math.isfinite(x) for x in v), (k, v)
+    assert rows[-1]["graph_nodes"][0] > 0 and math.isfinite(rows[-1]["kl"][0])
+    for png in ("curves.png", "graph.png", "curriculum_goals.png"):
+        with open(os.path.join(run_dir, png), "rb") as f:
+            assert f.read(8) == b"\x89PNG\r\n\x1a\n", png
+    abstract = jax.eval_shape(trainer.init, jax.random.key(CFG.seed))
+    state, _ = ckpt.restore(os.path.join(run_dir, "checkpoints"), abstract)
+    m = jax.tree.map(lambda x: x[0], state.members)
+    assert m.buffer.obs.dtype == jnp.uint8 and m.vq_buffer is None
+    n_ep = int(m.buffer.size)
+    assert n_ep == min(trainer.buffer.n_episodes, 2 * CFG.iters_per_chunk * CFG.num_envs)
+    lm = m.images.landmarks
+    node_states = lm.state[jnp.maximum(m.graph.node_code, 0)]
+    # every stored state renders to its stored image: buffer steps, graph nodes (their codes'
+    # landmarks) and the curriculum goals handed out last (one render call for all of them)
+    states = jnp.concatenate([m.buffer.states[0, :5], node_states, m.last_goals])
+    images = jnp.concatenate([m.buffer.obs[0, :5], m.graph.nodes, m.images.last_goal_images])
+    rendered = np.asarray(jax.jit(env.render_state)(states))
+    mask = np.concatenate([np.ones(5, bool), np.asarray(m.graph.node_mask),
+                           np.ones(CFG.num_envs, bool)])
+    np.testing.assert_array_equal(rendered[mask], np.asarray(images)[mask])
+    assert bool(jnp.all(lm.filled[m.graph.node_code[m.graph.node_mask]]))
+
+def test_tiny_viz_resume_equals_uninterrupted(tmp_path, run_a, trainer):
+    ref_dir, _ = run_a
+    run_dir = str(tmp_path / "run")
+    assert train.run(CFG, run_dir, {}, progress_bar=False, max_chunks=1)["chunks_done"] == 1
+    assert train.run(CFG, run_dir, {}, resume=True, progress_bar=False)["chunks_done"] == 1
+    abstract = jax.eval_shape(trainer.init, jax.random.key(CFG.seed))
+    a, _ = ckpt.restore(os.path.join(ref_dir, "checkpoints"), abstract)
+    b, _ = ckpt.restore(os.path.join(run_dir, "checkpoints"), abstract)
+    assert_same_state(a, b)
+    with open(os.path.join(ref_dir, "metrics.jsonl")) as fa, \
+            open(os.path.join(run_dir, "metrics.jsonl")) as fb:
+        assert fa.read() == fb.read()

@@ -19,3 +19,8 @@ goal_noise: 2.0
 vq_buffer_size: 10000
 beta: -20.0
 kappa: 1.0
+# Ours: KDE bandwidth 0.2 in the z-normalised 6-d observation space (SPEC gives MEGA's 0.1, made
+# for x-y goal spaces). At 0.1 alpha stays < 0.25 even when the agent covers the goal cell and
+# arrives with one heading; at 0.2 it is 1 there and ~0 half a maze away
+# (benchmarks/kde_calibration.py, results in benchmarks/results/kde_calibration_pointn_*).
+kde_bandwidth: 0.2

@@ -285,6 +285,17 @@ class AntMazeEnv(XYGoalTask):
         ok = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.abs(x) < self.diverge_limit)
         return ok & (qpos[2] > self.z_range[0]) & (qpos[2] < self.z_range[1])
 
+    def _place(self, state: State, xy: jax.Array, key: jax.Array) -> State:
+        """The ant's torso moved to ``xy`` and turned about z by a yaw uniform in [-pi, pi]
+        (pose noise and velocities kept)."""
+        yaw = jax.random.uniform(key, (), jnp.float32, -jnp.pi, jnp.pi)
+        w1, z1 = jnp.cos(yaw / 2), jnp.sin(yaw / 2)  # (w, 0, 0, z) times the reset quaternion
+        w, x, y, z = state.qpos[3], state.qpos[4], state.qpos[5], state.qpos[6]
+        quat = jnp.stack([w1 * w - z1 * z, w1 * x - z1 * y, w1 * y + z1 * x, w1 * z + z1 * w])
+        qpos = state.qpos.at[:2].set(xy.astype(state.qpos.dtype)).at[3:7].set(
+            quat.astype(state.qpos.dtype))
+        return state.replace(qpos=qpos, obs=self._obs(qpos, state.qvel))
+
     def reset(self, key: jax.Array, goal: jax.Array | None = None) -> State:
         """Start at the origin in the standing pose plus noise (qpos +-0.1 uniform, qvel
         N(0, 0.1^2)); ``goal`` (an observation) or, if None, a random final goal."""

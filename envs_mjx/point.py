@@ -164,7 +164,6 @@ class PointMazeEnv(XYGoalTask):
         goals = np.zeros((len(self.spec.goal_cells), 6), np.float32)
         goals[:, :2] = self.spec.goals_xy
         self.final_goals = goals
-        self.goal_free_dims = ((2, -np.pi, np.pi),)  # the heading: any at the goal
         self.segments = maze_lib.wall_segments(self.spec, AGENT_RADIUS)
         self.xml = point_maze_xml(self.spec, sphere_radius, arrow_scale, wall_rgba)
         self.mj_model = mujoco.MjModel.from_xml_string(self.xml)
@@ -184,6 +183,12 @@ class PointMazeEnv(XYGoalTask):
 
     def _obs(self, qpos, qvel):
         return jnp.concatenate([qpos, qvel]).astype(jnp.float32)
+
+    def _place(self, state: State, xy: jax.Array, key: jax.Array) -> State:
+        """The point moved to ``xy`` with a heading uniform in [-pi, pi] (same velocities)."""
+        theta = jax.random.uniform(key, (), jnp.float32, -jnp.pi, jnp.pi)
+        qpos = jnp.concatenate([xy.astype(jnp.float32), theta[None]])
+        return state.replace(qpos=qpos, obs=self._obs(qpos, state.qvel))
 
     def reset(self, key: jax.Array, goal: jax.Array | None = None) -> State:
         """Start near the origin; ``goal`` (an observation) or, if None, a random final goal."""

@@ -13,13 +13,12 @@ import numpy as np
 
 class XYGoalTask:
     """Mixin: batched success test and reward on observations whose first two entries are x-y.
-    The class using it sets ``self.goal_radius``."""
+    The class using it sets ``self.goal_radius`` and ``final_goals`` and has ``reset``, ``step``,
+    ``action_size`` and ``_place(state, xy, key)`` (the agent moved to ``xy`` with a uniformly
+    random heading, for :meth:`final_goal_samples`)."""
 
     goal_radius: float
     final_goals: np.ndarray  # (n_goals, obs_size)
-    # Observation entries the success test ignores that final-goal examples spread uniformly
-    # over: ((index, low, high), ...). The point sets its heading; see final_goal_samples.
-    goal_free_dims: tuple = ()
 
     def episode_goal(self, key: jax.Array, goal: jax.Array | None) -> jax.Array:
         """The goal handed to ``reset`` as float32, or a final goal drawn uniformly if None."""
@@ -28,28 +27,55 @@ class XYGoalTask:
             goal = jnp.asarray(self.final_goals)[idx]
         return jnp.asarray(goal, jnp.float32)
 
-    def final_goal_samples(self, key: jax.Array, n: int) -> jax.Array:
+    def final_goal_samples(self, key: jax.Array, n: int, settle_steps: int = 10,
+                           like: jax.Array | None = None) -> jax.Array:
         """``n`` example observations of the final goal(s) (the paper's "samples of the final
         goals", for the KDE of Eq. 6): (n, obs_size) float32.
 
-        Ours (the paper does not say how its state-env examples look): a goal drawn uniformly
-        among ``final_goals``, its x-y moved uniformly within the success disc, and each entry
-        of ``goal_free_dims`` drawn uniformly in its range; the rest as in ``final_goals``. So
-        the examples are observations the success test accepts, not a single point whose
-        heading and velocities no visited state matches.
+        Ours (the paper does not say how its state-env examples look). Each example is placed
+        at a goal drawn uniformly among ``final_goals``, its x-y uniform in the success disc.
+        With ``like`` ((n, obs_size) observations, e.g. achieved ones): those observations
+        moved there, everything but the x-y kept -- the goal as the agent's own states would
+        show it, so the KL of Eq. 6 measures whether the agent covers the success region and
+        not whether it arrives with one particular heading or speed. Without: an observation
+        the env itself produces of its agent at rest at the goal. Reset the agent (so its
+        pose and velocity noise are the reset's), move it to a goal drawn uniformly among
+        ``final_goals`` with its x-y uniform in the success disc and its heading uniform
+        (``_place``), then take ``settle_steps`` steps with a zero action and put the x-y back
+        where it was drawn (the goal cell is open, so the drift carries no information). So every example
+        passes the success test, and the entries the test ignores (heading, velocities, joint
+        angles) are spread as the env spreads them rather than pinned to one value that no
+        visited state matches.
         """
         if not (isinstance(n, (int, np.integer)) and n > 0):
             raise ValueError(f"n: must be a positive integer, got {n!r}")
-        k_idx, k_r, k_phi, k_free = jax.random.split(key, 4)
+        if not (isinstance(settle_steps, (int, np.integer)) and settle_steps >= 0):
+            raise ValueError(f"settle_steps: must be an integer >= 0, got {settle_steps!r}")
         goals = jnp.asarray(self.final_goals, jnp.float32)
-        g = goals[jax.random.randint(k_idx, (n,), 0, goals.shape[0])]
-        r = self.goal_radius * jnp.sqrt(jax.random.uniform(k_r, (n,)))
-        phi = jax.random.uniform(k_phi, (n,), minval=-jnp.pi, maxval=jnp.pi)
-        g = g.at[:, :2].add(jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi)], -1))
-        for k, (i, lo, hi) in zip(jax.random.split(k_free, max(len(self.goal_free_dims), 1)),
-                                  self.goal_free_dims):
-            g = g.at[:, i].set(jax.random.uniform(k, (n,), minval=lo, maxval=hi))
-        return g
+        zero = jnp.zeros((self.action_size,), jnp.float32)
+
+        def goal_xy(k):
+            k_idx, k_r, k_phi = jax.random.split(k, 3)
+            g = goals[jax.random.randint(k_idx, (), 0, goals.shape[0])]
+            r = self.goal_radius * jnp.sqrt(jax.random.uniform(k_r))
+            phi = jax.random.uniform(k_phi, minval=-jnp.pi, maxval=jnp.pi)
+            return g[:2] + r * jnp.stack([jnp.cos(phi), jnp.sin(phi)])
+
+        if like is not None:
+            if like.ndim != 2 or like.shape[0] != n:
+                raise ValueError(f"like: must be (n={n}, obs_size), got {like.shape}")
+            xy = jax.vmap(goal_xy)(jax.random.split(key, n))
+            return jnp.asarray(like, jnp.float32).at[:, :2].set(xy)
+
+        def one(k):
+            k_reset, k_xy, k_head = jax.random.split(k, 3)
+            state = self.reset(k_reset, goals[0])
+            xy = goal_xy(k_xy)
+            state = self._place(state, xy, k_head)
+            state = jax.lax.fori_loop(0, settle_steps, lambda _, s: self.step(s, zero), state)
+            return state.obs.at[:2].set(xy)  # undo the settling drift (an open goal cell)
+
+        return jax.vmap(one)(jax.random.split(key, n))
 
     @staticmethod
     def xy(obs: jax.Array) -> jax.Array:

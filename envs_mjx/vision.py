@@ -132,9 +132,12 @@ class VisionPointMazeEnv(XYGoalTask):
         self.action_mode = self.inner.action_mode
         self.horizon, self.goal_radius = self.inner.horizon, self.inner.goal_radius
         self.final_goals = self.inner.final_goals  # (n_goals, 6) states
-        self.goal_free_dims = self.inner.goal_free_dims  # final_goal_samples gives states
 
     # goals, success test and reward act on the underlying 6-d states (XYGoalTask)
+
+    def final_goal_samples(self, key: jax.Array, n: int, settle_steps: int = 10) -> jax.Array:
+        """Final-goal example *states* ``(n, 6)`` (the point env's; render them for images)."""
+        return self.inner.final_goal_samples(key, n, settle_steps)
 
     # ----------------------------------------------------------------- images
     def render_state(self, state_obs: jax.Array) -> jax.Array:

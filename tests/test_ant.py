@@ -275,3 +275,18 @@ def test_jit_vmap_smoke_reward_and_one_trace(umaze):
     # done at the horizon
     s = j.step(s.replace(t=jnp.full((B,), env.horizon - 1, jnp.int32)), jnp.zeros((B, 8)))
     np.testing.assert_array_equal(np.asarray(s.done), 1.0)
+
+
+def test_final_goal_samples_stand_at_the_goal():
+    """Final-goal examples of the ant: placed in the success disc with a random yaw, settled
+    one step; each passes the success test, with a unit quaternion and the torso upright."""
+    env = envs_mjx.make("Ant2WayMaze")
+    g = np.asarray(jax.jit(env.final_goal_samples, static_argnums=(1, 2))(
+        jax.random.PRNGKey(0), 64, 1))
+    goals = np.asarray(env.final_goals)
+    d = np.linalg.norm(g[:, None, :2] - goals[None, :, :2], axis=-1).min(1)
+    assert g.shape == (64, 29) and np.all(np.isfinite(g)) and np.all(d <= env.goal_radius)
+    np.testing.assert_allclose(np.linalg.norm(g[:, 3:7], axis=1), 1.0, atol=1e-3)
+    yaw = 2 * np.arctan2(g[:, 6], g[:, 3])
+    assert np.ptp(np.mod(yaw + np.pi, 2 * np.pi)) > 4.0  # headings spread
+    assert np.all((g[:, 2] > 0.3) & (g[:, 2] < 1.2))

@@ -226,10 +226,12 @@ def test_unknown_env_lists_known():
 
 
 def test_final_goal_samples_are_accepted_by_the_success_test():
-    """Eq. 6's final-goal examples: every one passes the success test for its goal cell, x-y
-    fills the success disc, the heading spreads over [-pi, pi], the velocities stay 0."""
+    """Eq. 6's final-goal examples: env observations of the point at rest at a goal. Every one
+    passes the success test for its goal cell, x-y fills the success disc, the heading spreads
+    over [-pi, pi], and the velocities are the env's own (reset noise left by physics)."""
     env = envs_mjx.make("Point3WayMaze")
-    g = np.asarray(jax.jit(env.final_goal_samples, static_argnums=1)(jax.random.PRNGKey(0), 6000))
+    sample = jax.jit(env.final_goal_samples, static_argnums=(1, 2))
+    g = np.asarray(sample(jax.random.PRNGKey(0), 6000, 10))
     goals = np.asarray(env.final_goals)
     d = np.linalg.norm(g[:, None, :2] - goals[None, :, :2], axis=-1)
     assert g.shape == (6000, 6) and np.all(d.min(1) <= env.goal_radius + 1e-6)
@@ -237,6 +239,17 @@ def test_final_goal_samples_are_accepted_by_the_success_test():
     assert np.all(np.abs(counts / 6000 - 1 / len(goals)) < 0.03)
     assert np.quantile(d.min(1), 0.5) > 0.3  # uniform in the disc: median radius 0.5/sqrt(2)
     assert g[:, 2].min() < -3.0 and g[:, 2].max() > 3.0 and abs(g[:, 2].mean()) < 0.1
-    np.testing.assert_array_equal(g[:, 3:], 0.0)
+    # the env's velocities: the hinge keeps its reset spin N(0, 0.1^2), friction stops x-y
+    assert 0.08 < g[:, 5].std() < 0.12 and np.median(np.abs(g[:, 3:5])) < 1e-3
+    batch = jax.jit(jax.vmap(env.goal_reached))(g, goals[d.argmin(1)])
+    assert np.all(np.asarray(batch))
     with pytest.raises(ValueError, match="n"):
         env.final_goal_samples(jax.random.PRNGKey(0), 0)
+    # like=: given observations moved into a success disc, every other entry kept
+    like = jax.random.normal(jax.random.PRNGKey(1), (500, 6)) * 3.0
+    h = np.asarray(env.final_goal_samples(jax.random.PRNGKey(2), 500, like=like))
+    np.testing.assert_array_equal(h[:, 2:], np.asarray(like)[:, 2:])
+    dh = np.linalg.norm(h[:, None, :2] - goals[None, :, :2], axis=-1).min(1)
+    assert np.all(dh <= env.goal_radius + 1e-6) and np.quantile(dh, 0.5) > 0.3
+    with pytest.raises(ValueError, match="like"):
+        env.final_goal_samples(jax.random.PRNGKey(2), 400, like=like)

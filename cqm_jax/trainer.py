@@ -69,7 +69,7 @@ class LandmarkState:
 
 
 @struct.dataclass
-class ImageMemberState:
+class ImageExtras:
     landmarks: LandmarkState
     last_goal_images: jax.Array  # (E, *image_shape) uint8 goals of the last iteration (plots)
 
@@ -90,7 +90,14 @@ class MemberState:
     last_goals: jax.Array  # (E, obs_size) goals handed out in the last iteration (for plots);
     # image envs: their states (E, state_size)
     last_is_final: jax.Array  # (E,) bool, whether each was the final goal
-    images: ImageMemberState | None = None  # image envs only
+
+
+@struct.dataclass
+class ImageMemberState(MemberState):
+    """A member of an image-env run: ``MemberState`` plus the landmark store (a subclass, so
+    state-env states and their checkpoints have no extra node)."""
+
+    images: ImageExtras
 
 
 @struct.dataclass
@@ -134,7 +141,7 @@ class Trainer:
             lm = LandmarkState(image=jnp.zeros((k,) + shape, jnp.uint8),
                                state=jnp.zeros((k, env.state_size), jnp.float32),
                                filled=jnp.zeros((k,), bool))
-            return MemberState(
+            return ImageMemberState(
                 key=k_run, agent=self.agent.init(k_agent), buffer=self.buffer.init(),
                 vq=self.vq.init(k_vq), vq_buffer=None,
                 graph=graph_lib.empty_graph(self.max_nodes, shape, jnp.uint8),
@@ -142,7 +149,7 @@ class Trainer:
                 alpha=jnp.float32(0.0), kl=jnp.float32(jnp.inf),
                 last_goals=jnp.zeros((n, env.state_size), jnp.float32),
                 last_is_final=jnp.ones((n,), bool),
-                images=ImageMemberState(landmarks=lm,
+                images=ImageExtras(landmarks=lm,
                                         last_goal_images=jnp.zeros((n,) + shape, jnp.uint8)))
         return MemberState(
             key=k_run, agent=self.agent.init(k_agent), buffer=self.buffer.init(),

@@ -84,7 +84,8 @@ def plot_curriculum_images(goal_images, goal_is_final, start_image, waypoint_ima
     rows_g = -(-len(goal_images) // n_cols)
     rows_w = -(-(len(waypoint_images) + 1) // n_cols)
     n_rows = rows_g + rows_w
-    fig, axes = plt.subplots(n_rows, n_cols, figsize=(1.2 * n_cols, 1.45 * n_rows), squeeze=False)
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(max(1.2 * n_cols, 5.0), 1.45 * n_rows + 0.5),
+                             squeeze=False)
     for ax in axes.flat:
         ax.axis("off")
     for k, (img, fin) in enumerate(zip(goal_images, goal_is_final)):
@@ -99,9 +100,9 @@ def plot_curriculum_images(goal_images, goal_is_final, start_image, waypoint_ima
             cap = "start"
         else:
             x, y = waypoint_xy[k - 1]
-            cap = f"{'goal' if k == len(seq) - 1 else k} ({x:.0f},{y:.0f})"
+            cap = f"{'goal' if k == len(seq) - 1 else k} ({x:.1f}, {y:.1f})"
         ax.set_title(cap, fontsize=7)
-    fig.suptitle(f"{title}\ncurriculum goals (top) and one planned route to the final goal "
+    fig.suptitle(f"{title}\ncurriculum goals (top); a planned route to the final goal "
                  "(bottom)", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

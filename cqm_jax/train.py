@@ -198,8 +198,9 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
     trainer = make_train(cfg, env, n_members=len(labels))
     sizes = trainer.sizes
     nbytes = state_bytes(jax.eval_shape(trainer.init, jax.random.key(cfg.seed)))
-    print(f"[cqm] device state per member: {nbytes['member'] / 2**30:.2f} GiB (RL buffer "
-          f"{nbytes['rl_buffer'] / 2**30:.2f} GiB); {len(labels)} member(s): "
+    print(f"[cqm] device state per member: {nbytes['member']:,} B = "
+          f"{nbytes['member'] / 2**30:.2f} GiB (RL buffer {nbytes['rl_buffer']:,} B); "
+          f"{len(labels)} member(s): "
           f"{len(labels) * nbytes['member'] / 2**30:.2f} GiB", flush=True)
     os.makedirs(run_dir, exist_ok=True)
     ckpt_dir = os.path.join(run_dir, "checkpoints")

@@ -82,7 +82,10 @@ class Config:
     kappa: float = 1.0
     kde_bandwidth: float = 0.1
     kde_samples: int = 2000  # achieved observations and final-goal examples for the KDE
-    reachable_only: float = 1.0  # ours: 1 drops start-unreachable nodes from Eq. 5's top-k, 0 not
+    # 0 (Eq. 5 as written): start-unreachable nodes count as farthest; 1 (ours) drops them.
+    # Measured (benchmarks/results/pointn_h100_session2_ab): 1 starved exploration when the
+    # graph was disconnected; 4/4 seeds reached alpha 1 with 0, 2/4 with 1.
+    reachable_only: float = 0.0
     # --- ablations (paper Fig. 9)
     curriculum: bool = True  # False: final goal only ("without curriculum")
     use_graph: bool = True  # False: direct TemporalDist instead of geodesic ("without graph")

@@ -50,7 +50,7 @@ def node_uncertainty(state: CurriculumState, node_code: jax.Array,
 
 def sample_curriculum_goal(key: jax.Array, landmarks: jax.Array, node_mask: jax.Array,
                            dist_from_start: jax.Array, eta: jax.Array, top_k: int = 20,
-                           reachable_only: bool | float | jax.Array = True):
+                           reachable_only: bool | float | jax.Array = False):
     """Eq. 5: ``argmax_{l_i in L^top-k} eta(l_i) * u_i``, ``u_i ~ U(0, 1)``.
 
     ``L^top-k``: the ``top_k`` valid nodes with the largest TemporalDist^G from the start

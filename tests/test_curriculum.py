@@ -29,6 +29,10 @@ def p_first_wins(a, b):
 N_DRAWS = 20000
 _pick = jax.jit(jax.vmap(cur.sample_curriculum_goal, in_axes=(0, None, None, None, None, None)),
                 static_argnums=5)
+_pick_reachable = jax.jit(jax.vmap(
+    lambda k, lm, mask, geo, eta, top_k: cur.sample_curriculum_goal(
+        k, lm, mask, geo, eta, top_k, reachable_only=True),
+    in_axes=(0, None, None, None, None, None)), static_argnums=5)
 
 
 @pytest.mark.parametrize("eta", [(3.0, 1.0), (1.0, 1.0), (0.5, 4.0)])
@@ -47,16 +51,16 @@ def test_top_k_by_geodesic_excludes_unreachable_and_masked():
     mask = jnp.array([1, 1, 1, 1, 0, 1], bool)
     geo = jnp.array([1.0, 5.0, jnp.inf, 3.0, 9.0, 2.0])  # node 4 masked, node 2 unreachable
     eta = jnp.array([1.0, 1.0, 100.0, 2.0, 100.0, 100.0])  # top-2 = {1, 3}
-    goals, idx = _pick(keys, landmarks, mask, geo, eta, 2)
+    goals, idx = _pick_reachable(keys, landmarks, mask, geo, eta, 2)
     idx = np.asarray(idx)
     assert set(np.unique(idx)) == {1, 3}
     np.testing.assert_allclose(np.asarray(goals)[:, 0], idx)
     assert abs(np.mean(idx == 3) - p_first_wins(2.0, 1.0)) < 0.03
     # nothing reachable: all valid nodes compete by eta; no valid node: idx -1
-    _, idx = _pick(keys[:2000], landmarks, mask, jnp.full(6, jnp.inf), eta, 2)
+    _, idx = _pick_reachable(keys[:2000], landmarks, mask, jnp.full(6, jnp.inf), eta, 2)
     idx = np.asarray(idx)
     assert set(np.unique(idx)) <= {0, 1, 2, 3, 5} and np.mean(idx == 2) > 0.2
-    _, idx = _pick(keys[:8], landmarks, jnp.zeros(6, bool), geo, eta, 2)
+    _, idx = _pick_reachable(keys[:8], landmarks, jnp.zeros(6, bool), geo, eta, 2)
     assert np.all(np.asarray(idx) == -1)
     with pytest.raises(ValueError, match="top_k"):
         cur.sample_curriculum_goal(keys[0], landmarks, mask, geo, eta, 7)

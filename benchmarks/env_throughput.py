@@ -143,10 +143,11 @@ def main():
                 impl = "jax+mjx" if physics else "jax kinematic only"
                 rows.append(dict(env=name, impl=impl, batch=batch, steps_per_s=rate))
                 print(f"{name:16s} {impl:20s} batch {batch:8d} {rate:14,.0f} steps/s", flush=True)
+                save_results(args.out, rows, complete=False)  # a cut run keeps its rows
     print("\n| env | impl | batch | env steps/s |\n|---|---|---:|---:|")
     for r in rows:
         print(f"| {r['env']} | {r['impl']} | {r['batch']} | {r['steps_per_s']:,.0f} |")
-    save_results(args.out, rows)
+    save_results(args.out, rows, complete=True)
 
 if __name__ == "__main__":
     main()

@@ -31,13 +31,17 @@ import time
 
 import numpy as np
 
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
 VARIANTS = {  # name -> AntMazeEnv keyword overrides (on top of the env's defaults)
     "default": {},
     "pyramidal": {"cone": "pyramidal"},
     "cg": {"solver": "cg"},
     "newton_it2_ls4": {"iterations": 2, "ls_iterations": 4},
     "newton_it4_ls8": {"iterations": 4, "ls_iterations": 8},
+    "contacts_8": {"max_contact_points": 8},
     "contacts_12": {"max_contact_points": 12},
+    "contacts_24": {"max_contact_points": 24},
     "contacts_uncapped": {"max_contact_points": None},
     "rk4": {"integrator": "rk4"},
     "full_data": {},  # carries mjx.Data (see module doc)

@@ -30,9 +30,10 @@ has the tables and ``benchmarks/ant_throughput.py --variants ...`` times each on
   the same as with 8 line-search iterations; 2 Newton iterations give 0.74, CG (4) 2.3. In
   float64, MJX and C with the same options agree to 3e-7 (qpos) and 2e-5 (qvel): what is left
   is numerics (float32, 4 iterations instead of 100), not a different model.
-- ``max_contact_points=24`` of the 100 candidate contacts (25 floor, 75 walls) reach the solver;
+- ``max_contact_points=12`` of the 100 candidate contacts (25 floor, 75 walls) reach the solver;
   kicked random rollouts in MuJoCo C never had more than 7 active at once (100,000 physics steps
-  per maze); 12 and uncapped give the same result.
+  per maze); 12, 24 and uncapped give the same result, and on an H100 at batch 32,768 12 steps
+  469k env steps/s against 304k with 24 (``benchmarks/results/ant_variants_h100.md``).
 - Euler integrator, MuJoCo's default, with implicit joint damping (ours: SPEC names none; the
   efficient-HRL XML's RK4 costs four full forward passes, collisions included, per physics step).
 - The state kept between env steps is ``qpos, qvel, qacc_warmstart`` (424 bytes per env with
@@ -124,7 +125,7 @@ def _local_wall_bodies(spec: maze_lib.MazeSpec) -> str:
 
 def ant_maze_xml(spec: maze_lib.MazeSpec, *, full_walls: bool = False, solver: str = "newton",
                  iterations: int = 4, ls_iterations: int = 4, integrator: str = "euler",
-                 cone: str = "elliptic", max_contact_points: int = 24, wall_rgba=None) -> str:
+                 cone: str = "elliptic", max_contact_points: int = 12, wall_rgba=None) -> str:
     """The MJCF of the ant in ``spec``'s maze.
 
     With ``full_walls=False`` (the env's model) the ant collides with the ``N_LOCAL_WALLS`` mocap
@@ -202,7 +203,7 @@ class AntMazeEnv(XYGoalTask):
     def __init__(self, grid, *, name: str = "AntMaze", horizon: int = 350,
                  goal_radius: float = 1.0, scale: float = 4.0, frame_skip: int = 5,
                  solver: str = "newton", iterations: int = 4, ls_iterations: int = 4,
-                 integrator: str = "euler", cone: str = "elliptic", max_contact_points: int = 24,
+                 integrator: str = "euler", cone: str = "elliptic", max_contact_points: int = 12,
                  diverge_limit: float = 1e3, z_range=(0.05, 3.0), wall_rgba=None):
         for field, value, allowed in (("solver", solver, _SOLVERS),
                                       ("integrator", integrator, _INTEGRATORS),

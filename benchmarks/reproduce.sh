@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# One learning result per call: train a preset with N vmapped seeds under a wall-clock limit,
+# inspect the final landmark graphs, and copy the small outputs (at most 8 files) to OUT.
+#
+#   bash benchmarks/reproduce.sh PRESET [SEEDS] [TIME_LIMIT_S] [OUT] [extra train flags...]
+#   bash benchmarks/reproduce.sh PointSpiralMaze 4 500 "$OUT"
+#   bash benchmarks/reproduce.sh AntUMaze 4 500 "$OUT" --curriculum false     # an ablation
+#
+# The run directory (checkpoints, TensorBoard) stays in /tmp; OUT gets metrics.jsonl,
+# config.json, summary.json, curves.png, diag.json, diag.png, curves_redrawn.png (8 files at most).
+set -euo pipefail
+preset=${1:?preset}; seeds=${2:-4}; limit=${3:-500}; out=${4:-results_$preset}; shift $(( $# < 4 ? $# : 4 ))
+here=$(cd "$(dirname "$0")/.." && pwd)
+run=/tmp/cqm_run_$preset
+rm -rf "$run"; mkdir -p "$out"
+cd "$here"
+python3 -m cqm_jax.train --preset "$preset" --seeds "$seeds" --run-dir "$run" \
+  --time-limit "$limit" --no-progress "$@" 2>&1 | grep -v "import warp\|import mujoco_warp"
+python3 benchmarks/inspect_run.py "$run" --out "$run" 2>&1 | grep -v "import warp\|import mujoco_warp" | tail -12
+for f in metrics.jsonl config.json summary.json curves.png diag.json diag.png; do
+  [ -f "$run/$f" ] && cp "$run/$f" "$out/"
+done
+python3 benchmarks/plot_results.py "$out" --out "$out/curves_redrawn.png" | head -12 || true

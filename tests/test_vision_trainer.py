@@ -195,14 +195,18 @@ def test_image_update_trains_critic_encoders_actor_reads_detached(image_agent, e
 
 
 # ---- landmarks and KDE ---------------------------------------------------------------------------
-def test_landmark_of_each_code_is_a_real_observation_that_quantises_to_it(trainer, env):
-    k_states = jax.random.split(jax.random.key(4), 2)
-    xy = jax.random.uniform(k_states[0], (64, 2), minval=-2.0, maxval=10.0)
-    theta = jax.random.uniform(k_states[1], (64, 1), minval=-np.pi, maxval=np.pi)
-    states = jnp.concatenate([xy, theta, jnp.zeros((64, 3))], -1)
-    images = env.render_state(states)
+def test_landmark_of_each_code_is_a_real_observation_that_quantises_to_it(trainer):
+    # candidates: plain-coloured images (an untrained encoder spreads them over several codes),
+    # each with a state that names it (x = its index)
+    n = 64
+    i = jnp.arange(n)
+    colour = jnp.stack([i * 4, 255 - i * 4, (i * 37) % 256], -1).astype(jnp.uint8)
+    images = jnp.broadcast_to(colour[:, None, None, :], (n,) + IMG)
+    states = jnp.zeros((n, 6)).at[:, 0].set(jnp.arange(n, dtype=jnp.float32))
     vq = trainer.vq.init(jax.random.key(5))
     k = CFG.num_codes
+    # codes at the latents of k spread candidates (as dead-code resampling would place them)
+    vq = vq.replace(codebook=trainer.vq.encode(vq, images[:: n // k]))
     empty = LandmarkState(image=jnp.zeros((k,) + IMG, jnp.uint8), state=jnp.zeros((k, 6)),
                           filled=jnp.zeros((k,), bool))
     refresh = jax.jit(trainer._refresh_landmarks)
@@ -210,41 +214,53 @@ def test_landmark_of_each_code_is_a_real_observation_that_quantises_to_it(traine
     lm = refresh(empty, vq, jax.random.key(6), images, states)
     codes = np.asarray(quantize(vq, images))
     filled = np.asarray(lm.filled)
+    assert filled.sum() >= 2
     np.testing.assert_array_equal(filled, np.isin(np.arange(k), codes))
-    lm_codes = np.asarray(quantize(vq, lm.image))
+    lm_codes = np.asarray(quantize(vq, jnp.concatenate([lm.image] * (n // k))))[:k]
     np.testing.assert_array_equal(lm_codes[filled], np.arange(k)[filled])
     # each landmark is one of the candidates, with that candidate's own state
     for c in np.nonzero(filled)[0]:
-        j = np.nonzero((np.asarray(states) == np.asarray(lm.state[c])).all(1))[0]
-        assert len(j) >= 1 and (np.asarray(images[j[0]]) == np.asarray(lm.image[c])).all()
-    # with no candidate of a code left, an old landmark stays only while it still quantises to it
-    lm2 = refresh(lm, vq, jax.random.key(7), images[:1], states[:1])
-    assert int(jnp.sum(lm2.filled)) == int(jnp.sum(lm.filled))
+        j = int(lm.state[c, 0])
+        assert codes[j] == c and (np.asarray(images[j]) == np.asarray(lm.image[c])).all()
+    # with candidates of one code only, the other landmarks stay while they still quantise
+    # to their code, and are dropped when they no longer do
+    one = jnp.broadcast_to(images[:1], images.shape)
+    lm2 = refresh(lm, vq, jax.random.key(7), one, jnp.broadcast_to(states[:1], states.shape))
+    np.testing.assert_array_equal(np.asarray(lm2.filled), filled)
     vq_moved = vq.replace(codebook=jnp.roll(vq.codebook, 1, axis=0))
-    lm3 = refresh(lm, vq_moved, jax.random.key(7), images[:1], states[:1])
-    q3 = np.asarray(quantize(vq_moved, lm3.image))
+    lm3 = refresh(lm, vq_moved, jax.random.key(7), one, jnp.broadcast_to(states[:1], states.shape))
+    q3 = np.asarray(quantize(vq_moved, jnp.concatenate([lm3.image] * (n // k))))[:k]
     f3 = np.asarray(lm3.filled)
     np.testing.assert_array_equal(q3[f3], np.arange(k)[f3])
 
 
+def _disc_states(key, centre, n, radius):
+    """``n`` point states with x-y uniform in a disc, any heading, at rest."""
+    k_r, k_phi, k_th = jax.random.split(key, 3)
+    r = radius * jnp.sqrt(jax.random.uniform(k_r, (n,)))
+    phi = jax.random.uniform(k_phi, (n,), minval=-np.pi, maxval=np.pi)
+    xy = jnp.asarray(centre)[:2] + jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi)], -1)
+    theta = jax.random.uniform(k_th, (n, 1), minval=-np.pi, maxval=np.pi)
+    return jnp.concatenate([xy, theta, jnp.zeros((n, 3))], -1)
+
+
 def test_kde_on_vq_latents_is_finite_and_drops_when_achieved_covers_the_goal(trainer, env):
     vq = trainer.vq.init(jax.random.key(8))
-    render = env.render_state  # eager: compiling the ray caster costs more than running it here
-    final = render(env.final_goal_samples(jax.random.key(9), 100))
     g = jnp.asarray(env.final_goals[0])
-    near = env.final_goal_samples(jax.random.key(10), 100)  # states around the final goal
-    start = jnp.zeros((100, 6)).at[:, :2].set(
-        jax.random.uniform(jax.random.key(11), (100, 2), minval=-1.0, maxval=1.0)).at[:, 2].set(
-        jax.random.uniform(jax.random.key(12), (100,), minval=-np.pi, maxval=np.pi))
     assert float(jnp.linalg.norm(g[:2])) > 5
-    lat = jax.jit(lambda x: trainer._vq_latents(vq, x))
-    z_final = lat(final)
-    assert z_final.shape == (100, CFG.code_dim)
+    n = 100
+    final = _disc_states(jax.random.key(9), g, n, env.goal_radius)  # final-goal examples
+    near = _disc_states(jax.random.key(10), g, n, env.goal_radius)  # achieved at the goal
+    start = _disc_states(jax.random.key(11), jnp.zeros(2), n, 1.0)  # achieved at the start
+    # eager render (compiling the ray caster costs more than running it here), one call
+    imgs = env.render_state(jnp.concatenate([final, near, start]))
+    z = jax.jit(lambda x: trainer._vq_latents(vq, x))(imgs)
+    assert z.shape == (3 * n, CFG.code_dim)
+    z_final, z_near, z_start = z[:n], z[n:2 * n], z[2 * n:]
+    kl = jax.jit(curr_lib.kde_kl)
     bw = jnp.float32(CFG.kde_bandwidth)
-    kl = curr_lib.kde_kl
-    kl_far = kl(z_final, lat(render(start)), bw)
-    covered = jnp.concatenate([start[:50], near[:50]])
-    kl_cover = kl(z_final, lat(render(covered)), bw)
+    kl_far = kl(z_final, z_start, bw)
+    kl_cover = kl(z_final, jnp.concatenate([z_start[:n // 2], z_near[:n // 2]]), bw)
     assert np.isfinite(float(kl_far)) and np.isfinite(float(kl_cover))
     assert float(kl_cover) < float(kl_far)
 

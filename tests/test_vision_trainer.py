@@ -3,8 +3,8 @@ latents, config validation, and a tiny -Viz run end to end that resumes bitwise.
 
 One config (``configs/tiny-viz.yaml``: 16x16 images, 20-step episodes, one seed) and, as in
 ``test_train.py``, one Trainer and one set of jitted functions for every run of the module, so
-the chunk is traced and compiled once (~100 s on a loaded 2-core CPU: most of it is the MJX
-physics step and the ray caster, which the state tests pay too).
+the chunk is traced and compiled once (~130 s cold on a 2-core CPU, most of it for the MJX
+physics step and the ray caster inside the chunk; the rest of the module takes ~50 s cold).
 """
 
 import json

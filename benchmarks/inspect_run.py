@@ -60,11 +60,10 @@ def main():
 
     import jax
 
-    import envs_mjx
     from cqm_jax import checkpoint as ckpt
     from cqm_jax import config as config_lib
     from cqm_jax.plots import draw_maze
-    from cqm_jax.train import members_of
+    from cqm_jax.train import make_env, members_of
     from cqm_jax.trainer import make_train
 
     with open(os.path.join(args.run_dir, "config.json")) as f:
@@ -72,7 +71,7 @@ def main():
     cfg = config_lib.from_dict(saved["config"])
     sweeps = {k: list(v) for k, v in saved["sweeps"].items()}
     labels, hp = members_of(cfg, sweeps)
-    env = envs_mjx.make(cfg.env)
+    env = make_env(cfg)  # image side and horizon overrides of the config
     trainer = make_train(cfg, env, n_members=len(labels))
     key = jax.random.key(cfg.seed)
     state, prog = ckpt.restore(os.path.join(args.run_dir, "checkpoints"),

@@ -32,14 +32,13 @@ def main():
 
     import jax
 
-    import envs_mjx
     from cqm_jax import config, sharding, train
     from cqm_jax.trainer import make_train
 
     overrides = dict(kv.split("=", 1) for kv in args.set)
     base = config.from_dict({**overrides, "iters_per_chunk": args.iters_per_chunk},
                             config.load_preset(args.preset))
-    env = envs_mjx.make(base.env)
+    env = train.make_env(base)
     rows = []
     for n in [int(s) for s in args.seeds.split(",")]:
         cfg = base.replace(seeds=n)

@@ -135,9 +135,11 @@ class VisionPointMazeEnv(XYGoalTask):
 
     # goals, success test and reward act on the underlying 6-d states (XYGoalTask)
 
-    def final_goal_samples(self, key: jax.Array, n: int, settle_steps: int = 10) -> jax.Array:
-        """Final-goal example *states* ``(n, 6)`` (the point env's; render them for images)."""
-        return self.inner.final_goal_samples(key, n, settle_steps)
+    def final_goal_samples(self, key: jax.Array, n: int, settle_steps: int = 10,
+                           like: jax.Array | None = None) -> jax.Array:
+        """Final-goal example *states* ``(n, 6)`` (the point env's, ``like`` states too; render
+        them for images)."""
+        return self.inner.final_goal_samples(key, n, settle_steps, like)
 
     # ----------------------------------------------------------------- images
     def render_state(self, state_obs: jax.Array) -> jax.Array:

@@ -278,11 +278,12 @@ def test_jit_vmap_smoke_reward_and_one_trace(umaze):
 
 
 def test_final_goal_samples_stand_at_the_goal():
-    """Final-goal examples of the ant: placed in the success disc with a random yaw, settled
-    one step; each passes the success test, with a unit quaternion and the torso upright."""
+    """Final-goal examples of the ant: placed in the success disc with a random yaw (no settling
+    steps here: the physics path is the point test's, an ant step costs a 15 s compile); each
+    passes the success test, with a unit quaternion and the torso upright."""
     env = envs_mjx.make("Ant2WayMaze")
     g = np.asarray(jax.jit(env.final_goal_samples, static_argnums=(1, 2))(
-        jax.random.PRNGKey(0), 64, 1))
+        jax.random.PRNGKey(0), 64, 0))
     goals = np.asarray(env.final_goals)
     d = np.linalg.norm(g[:, None, :2] - goals[None, :, :2], axis=-1).min(1)
     assert g.shape == (64, 29) and np.all(np.isfinite(g)) and np.all(d <= env.goal_radius)

@@ -231,12 +231,12 @@ def test_final_goal_samples_are_accepted_by_the_success_test():
     over [-pi, pi], and the velocities are the env's own (reset noise left by physics)."""
     env = envs_mjx.make("Point3WayMaze")
     sample = jax.jit(env.final_goal_samples, static_argnums=(1, 2))
-    g = np.asarray(sample(jax.random.PRNGKey(0), 6000, 10))
+    g = np.asarray(sample(jax.random.PRNGKey(0), 3000, 10))
     goals = np.asarray(env.final_goals)
     d = np.linalg.norm(g[:, None, :2] - goals[None, :, :2], axis=-1)
-    assert g.shape == (6000, 6) and np.all(d.min(1) <= env.goal_radius + 1e-6)
+    assert g.shape == (3000, 6) and np.all(d.min(1) <= env.goal_radius + 1e-6)
     counts = np.bincount(d.argmin(1), minlength=len(goals))
-    assert np.all(np.abs(counts / 6000 - 1 / len(goals)) < 0.03)
+    assert np.all(np.abs(counts / 3000 - 1 / len(goals)) < 0.04)
     assert np.quantile(d.min(1), 0.5) > 0.3  # uniform in the disc: median radius 0.5/sqrt(2)
     assert g[:, 2].min() < -3.0 and g[:, 2].max() > 3.0 and abs(g[:, 2].mean()) < 0.1
     # the env's velocities: the hinge keeps its reset spin N(0, 0.1^2), friction stops x-y

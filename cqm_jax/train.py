@@ -167,6 +167,23 @@ def _rows_of(metrics: dict, labels: list[str]) -> list[dict]:
     return rows
 
 
+def steps_to_success(rows: list[dict], n_members: int, level: float = 0.9) -> dict:
+    """First env step at which each member's ``success_any`` reached ``level``, and the first
+    at which the member mean did (None where never), from the metric rows of a whole run."""
+    per = [None] * n_members
+    mean = None
+    for r in rows:
+        vals = r.get("success_any")
+        if vals is None:
+            continue
+        for i, v in enumerate(vals):
+            if per[i] is None and v >= level:
+                per[i] = int(r["env_steps"])
+        if mean is None and sum(vals) / len(vals) >= level:
+            mean = int(r["env_steps"])
+    return {f"env_steps_to_success_{level}": per, f"env_steps_to_mean_success_{level}": mean}
+
+
 def make_env(cfg: Config):
     """The config's env: image side for -Viz envs, and the horizon override if set."""
     kw = {}
@@ -300,7 +317,8 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
     final = rows_all[-1] if rows_all else {}
     summary = {"compile_s": compile_s, "run_s": run_s, "chunks_done": chunk + 1 - start,
                "env_steps": final.get("env_steps", 0), "members": labels,
-               "success_any": final.get("success_any"), "interrupted": interrupt.flag}
+               "success_any": final.get("success_any"), "interrupted": interrupt.flag,
+               **steps_to_success(rows_all, len(labels))}
     ckpt.write_json_atomic(os.path.join(run_dir, "summary.json"), summary)
     print(f"[cqm] done: compile {compile_s:.1f}s, run {run_s:.1f}s; final success "
           f"{final.get('success_any')}; outputs in {run_dir}", flush=True)

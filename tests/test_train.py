@@ -427,3 +427,15 @@ def test_main_resume_of_broken_run_returns_2(run_copy, capsys):
     shutil.rmtree(os.path.join(run_copy, "checkpoints"))
     assert train.main(["--resume", run_copy, "--no-progress"]) == 2
     assert "no checkpoint found" in capsys.readouterr().err
+
+
+def test_steps_to_success_reads_first_crossings():
+    rows = [{"env_steps": 100, "success_any": [0.0, 0.95]},
+            {"env_steps": 200, "success_any": [0.5, 0.2]},
+            {"env_steps": 300, "success_any": [0.9, 1.0]},
+            {"env_steps": 400, "success_any": [0.1, 1.0]}]
+    out = train.steps_to_success(rows, 2)
+    assert out["env_steps_to_success_0.9"] == [300, 100]
+    assert out["env_steps_to_mean_success_0.9"] == 300
+    none = train.steps_to_success(rows[1:2], 2)
+    assert none == {"env_steps_to_success_0.9": [None, None], "env_steps_to_mean_success_0.9": None}

@@ -24,8 +24,10 @@ import pytest
 import envs_mjx
 from cqm_jax import checkpoint as ckpt
 from cqm_jax import config as config_lib
-from cqm_jax import sharding, train
+from cqm_jax import train
 from cqm_jax.trainer import make_train
+
+from shared_jit import shared_jit, shared_make_train  # noqa: F401 (the autouse fixture)
 
 CFG = config_lib.load_preset("tiny").replace(seeds=2)
 LABELS = ["seed0", "seed1"]
@@ -61,34 +63,7 @@ def garble(path):
         f.write(np.random.default_rng(0).integers(0, 256, max(n, 64), np.uint8).tobytes())
 
 
-# ---- shared runs -------------------------------------------------------------------------------
-_TRAINERS, _JITTED = {}, {}
-_shard_train = sharding.shard_train
-
-
-def shared_make_train(cfg, env, n_members=None):
-    """``make_train``, one Trainer per (config, member count) for the whole module."""
-    key = (cfg, n_members or cfg.seeds)
-    if key not in _TRAINERS:
-        _TRAINERS[key] = make_train(cfg, env, n_members)
-    return _TRAINERS[key]
-
-
-def shared_shard_train(trainer, key, hparams, devices=None):
-    """``sharding.shard_train``, built once per trainer; ``hparams`` placed like the first ones."""
-    if id(trainer) not in _JITTED:
-        _JITTED[id(trainer)] = (trainer, _shard_train(trainer, key, hparams, devices))
-    init_fn, chunk_fn, hp, state_sh, mesh = _JITTED[id(trainer)][1]
-    hparams = jax.device_put(hparams, jax.tree.map(lambda x: x.sharding, hp))
-    return init_fn, chunk_fn, hparams, state_sh, mesh
-
-
-@pytest.fixture(scope="module", autouse=True)
-def shared_jit():
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(train, "make_train", shared_make_train)
-        mp.setattr(sharding, "shard_train", shared_shard_train)
-        yield
+# ---- shared runs: one trainer and jit per config (tests/shared_jit.py) ---------------------------
 
 
 @pytest.fixture(scope="module")

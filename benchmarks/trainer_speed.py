@@ -68,11 +68,9 @@ def main():
         print(f"members {n:3d}: compile {compile_s:6.1f}s  {r['env_steps_per_s_total']:10,.0f} env "
               f"steps/s total  {r['updates_per_s_member']:8,.0f} updates/s per member", flush=True)
         save_results(args.out, rows, preset=args.preset, overrides=overrides, complete=False)
-    one = rows[0]["seconds"]  # chunk wall time of the first (smallest) member count
     print("\n| members | env steps/s (total) | updates/s per member | updates/s total | "
           "cost vs 1 | compile s |\n|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        r["cost_vs_first"] = r["seconds"] / one
         print(f"| {r['members']} | {r['env_steps_per_s_total']:,.0f} | {r['updates_per_s_member']:,.0f} "
               f"| {r['updates_per_s_total']:,.0f} | {r['cost_vs_first']:.2f} | {r['compile_s']:.0f} |")
     save_results(args.out, rows, preset=args.preset, overrides=overrides,

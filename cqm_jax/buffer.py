@@ -138,8 +138,6 @@ class Buffer:
     def sample_her_with_indices(self, state, key, batch_size, her_ratio, reward_fn,
                                 future_cap: int = DEFAULT_FUTURE_CAP):
         """`sample_her`, also returning the draws: (batch, episode, t, future_t, relabelled)."""
-        _check_positive("batch_size", batch_size)
-        _check_positive("future_cap", future_cap)
         ep, t, future_t, relabel = _her_draws(key, batch_size, state.size, self.horizon,
                                               her_ratio, future_cap)
 
@@ -235,8 +233,6 @@ class ImageBuffer:
 
     def sample_her_with_indices(self, state, key, batch_size, her_ratio, reward_fn,
                                 future_cap: int = DEFAULT_FUTURE_CAP):
-        _check_positive("batch_size", batch_size)
-        _check_positive("future_cap", future_cap)
         ep, t, future_t, relabel = _her_draws(key, batch_size, state.size, self.horizon,
                                               her_ratio, future_cap)
         pick = lambda rel, fut, own: jnp.where(
@@ -264,7 +260,10 @@ class ImageBuffer:
 
 
 def _her_draws(key, batch_size, size, h, her_ratio, future_cap):
-    """Episode, time, HER future time and relabel flag of each sample (see the module doc)."""
+    """Episode, time, HER future time and relabel flag of each sample (see the module doc);
+    both buffers sample through it, so it checks the static sizes for them."""
+    _check_positive("batch_size", batch_size)
+    _check_positive("future_cap", future_cap)
     key_ep, key_t, key_her, key_future = jax.random.split(key, 4)
     ep = jax.random.randint(key_ep, (batch_size,), 0, jnp.maximum(size, 1))
     t = jax.random.randint(key_t, (batch_size,), 0, h)

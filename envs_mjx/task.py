@@ -39,8 +39,7 @@ class XYGoalTask:
         show it, so the KL of Eq. 6 measures whether the agent covers the success region and
         not whether it arrives with one particular heading or speed. Without: an observation
         the env itself produces of its agent at rest at the goal. Reset the agent (so its
-        pose and velocity noise are the reset's), move it to a goal drawn uniformly among
-        ``final_goals`` with its x-y uniform in the success disc and its heading uniform
+        pose and velocity noise are the reset's), move it there with a uniform heading
         (``_place``), then take ``settle_steps`` steps with a zero action and put the x-y back
         where it was drawn (the goal cell is open, so the drift carries no information). So every example
         passes the success test, and the entries the test ignores (heading, velocities, joint
@@ -51,12 +50,11 @@ class XYGoalTask:
             raise ValueError(f"n: must be a positive integer, got {n!r}")
         if not (isinstance(settle_steps, (int, np.integer)) and settle_steps >= 0):
             raise ValueError(f"settle_steps: must be an integer >= 0, got {settle_steps!r}")
-        goals = jnp.asarray(self.final_goals, jnp.float32)
         zero = jnp.zeros((self.action_size,), jnp.float32)
 
         def goal_xy(k):
             k_idx, k_r, k_phi = jax.random.split(k, 3)
-            g = goals[jax.random.randint(k_idx, (), 0, goals.shape[0])]
+            g = self.episode_goal(k_idx, None)  # a final goal drawn uniformly
             r = self.goal_radius * jnp.sqrt(jax.random.uniform(k_r))
             phi = jax.random.uniform(k_phi, minval=-jnp.pi, maxval=jnp.pi)
             return g[:2] + r * jnp.stack([jnp.cos(phi), jnp.sin(phi)])
@@ -69,7 +67,7 @@ class XYGoalTask:
 
         def one(k):
             k_reset, k_xy, k_head = jax.random.split(k, 3)
-            state = self.reset(k_reset, goals[0])
+            state = self.reset(k_reset, jnp.asarray(self.final_goals[0], jnp.float32))
             xy = goal_xy(k_xy)
             state = self._place(state, xy, k_head)
             state = jax.lax.fori_loop(0, settle_steps, lambda _, s: self.step(s, zero), state)

@@ -311,6 +311,12 @@ class Trainer:
         """fn over the rows of x, ``chunk`` rows at a time (bounded conv activations)."""
         return jax.lax.map(fn, x, batch_size=min(chunk, x.shape[0]))
 
+    def _alpha(self, kl, hp):
+        """Eq. 6's mixture weight, or 0 for the "without goal convergence" ablation."""
+        if not self.cfg.goal_convergence:
+            return 0.0
+        return curr_lib.mixture_alpha(kl, hp["beta"], hp["kappa"])
+
     def _rebuild_image(self, m: MemberState, key, hp) -> MemberState:
         """Step 5 for images: alpha from the KDE KL on VQ latents (final-goal examples rendered
         and encoded vs recent observations encoded), dead-code resampling, landmark refresh,
@@ -321,7 +327,7 @@ class Trainer:
         final = env.render_state(env.final_goal_samples(k_gf, cfg.kde_samples))
         kl = curr_lib.kde_kl(self._vq_latents(m.vq, final), self._vq_latents(m.vq, achieved),
                              hp["kde_bandwidth"])
-        alpha = curr_lib.mixture_alpha(kl, hp["beta"], hp["kappa"]) if cfg.goal_convergence else 0.0
+        alpha = self._alpha(kl, hp)
         recent, _ = self._recent(m, k_res, min(cfg.kde_samples, 4096))
         vq = self.vq.resample_dead_codes(m.vq, recent, k_rs, usage=m.curriculum.counts)
         cand_img, cand_state = self._recent(m, k_cand, cfg.landmark_candidates)
@@ -385,7 +391,7 @@ class Trainer:
         like = self._recent_obs(m.vq_buffer, k_like, cfg.kde_samples)
         final = self.env.final_goal_samples(k_gf, cfg.kde_samples, like=like)
         kl = curr_lib.kde_kl(final, achieved, hp["kde_bandwidth"])
-        alpha = curr_lib.mixture_alpha(kl, hp["beta"], hp["kappa"]) if cfg.goal_convergence else 0.0
+        alpha = self._alpha(kl, hp)
         recent = self._recent_obs(m.vq_buffer, k_res, min(cfg.kde_samples, 4096))
         vq = self.vq.resample_dead_codes(m.vq, recent, k_rs, usage=m.curriculum.counts)
         if cfg.landmarks == "codes":

@@ -1,0 +1,163 @@
+"""Where a CQM iteration's time goes: each piece of ``Trainer.iteration`` timed on its own.
+
+    python benchmarks/component_speed.py --preset PointNMaze --members 1,4,16 --out $OUT/c.json
+    python benchmarks/component_speed.py --preset default --members 1,2 --steps 20   # CPU check
+
+Pieces, each jitted and vmapped over members, timed after a warm-up (median of ``--repeats``):
+
+- ``loop``: a ``lax.scan`` of ``--steps`` trivial steps (the cost of one loop iteration);
+- ``loop_cond``: the same with an unbatched ``lax.cond`` in each step;
+- ``agent_cond``: ``--steps`` agent updates (two HER batches each) with the actor and target
+  schedules as real branches (an unbatched update count, what the trainer does);
+- ``agent_select``: the same with a batched count, so ``vmap`` turns both conds into selects
+  (actor and Polyak computed every step, one result kept);
+- ``vq``: ``--steps`` VQ-VAE updates on recent observations;
+- ``rollout``: one episode of every env of a member (policy, MJX step, waypoints);
+- ``rebuild``: alpha (KDE), dead-code resampling and the graph rebuild.
+
+From these, per member: the time of one iteration = updates_per_iter agent updates +
+vq_updates_per_iter VQ updates + 2 rollouts (training and evaluation) + rebuild / graph_every.
+Run it under different ``XLA_FLAGS`` (e.g. command buffers for while loops and conditionals)
+in separate processes to compare them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from benchmarks.results_io import save_results  # noqa: E402
+
+
+def _time(fn, args, repeats):
+    import jax
+    compiled = jax.jit(fn).lower(*args).compile()
+    jax.block_until_ready(compiled(*args))
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t)
+    times.sort()
+    return times[len(times) // 2]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--preset", default="PointNMaze")
+    ap.add_argument("--members", default="1,4,16")
+    ap.add_argument("--steps", type=int, default=200, help="updates (or loop steps) per timing")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--pieces", default="loop,loop_cond,agent_cond,agent_select,vq,rollout,rebuild")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--label", default="", help="tag for the rows (e.g. the XLA_FLAGS variant)")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+
+    import jax
+    import jax.numpy as jnp
+
+    from cqm_jax import config, train
+    from cqm_jax.trainer import make_train
+
+    overrides = dict(kv.split("=", 1) for kv in args.set)
+    base = config.from_dict(overrides, config.load_preset(args.preset))
+    env = train.make_env(base)
+    pieces = args.pieces.split(",")
+    n_steps = args.steps
+    rows = []
+    for n in [int(s) for s in args.members.split(",")]:
+        cfg = base.replace(seeds=n)
+        tr = make_train(cfg, env)
+        _, hp = train.members_of(cfg, {})
+        key = jax.random.key(0)
+        state = jax.jit(tr.init)(key)
+
+        def fill(m, hp_m):  # two random rollouts stored, so HER has episodes to draw from
+            for i in range(2):
+                k = jax.random.fold_in(m.key, i)
+                s0 = tr._reset(k)
+                ro, _ = tr._rollout(m, k, hp_m, s0, jnp.asarray(True), explore=True)
+                m = tr._store(m, ro)
+            return m
+
+        members = jax.jit(jax.vmap(fill))(state.members, hp)
+        jax.block_until_ready(members)
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n))
+
+        def agent_updates(mode):
+            def f(ms, hps, ks):
+                def one(m, h, k):
+                    first = jnp.int32(0) if mode == "cond" else None
+                    a, met = tr.baseline.update_steps(m.agent, m.buffer, k, h, n_steps,
+                                                      cfg.batch_size, first_step=first)
+                    return a, met["critic_loss"]
+                return jax.vmap(one)(ms, hps, ks)
+            return f
+
+        def vq_updates(ms, hps, ks):
+            def one(m, h, k):
+                def step(s, kk):
+                    batch, _ = tr._recent(m, kk, cfg.vq_batch_size)
+                    return tr.vq.update(s, batch, h["vq_lr"])
+                return jax.lax.scan(step, m.vq, jax.random.split(k, n_steps))
+            return jax.vmap(one)(ms, hps, ks)
+
+        def rollout(ms, hps, ks):
+            def one(m, h, k):
+                s0 = tr._reset(k)
+                ro, _ = tr._rollout(m, k, h, s0, jnp.asarray(False), explore=True)
+                return ro.obs
+            return jax.vmap(one)(ms, hps, ks)
+
+        def rebuild(ms, hps, ks):
+            if tr.image:
+                return jax.vmap(tr._rebuild_image)(ms, ks, hps).alpha
+            return jax.vmap(tr._rebuild)(ms, ks, hps).alpha
+
+        def loop(ms, hps, ks):
+            x = jnp.zeros((n,), jnp.float32)
+            return jax.lax.scan(lambda c, _: (c + 1.0, None), x, None, length=n_steps)[0]
+
+        def loop_cond(ms, hps, ks):
+            x = jnp.zeros((n,), jnp.float32)
+
+            def step(c, i):
+                c = jax.lax.cond(i % 2 == 0, lambda v: v * 1.0001 + 1.0, lambda v: v, c)
+                return c, None
+            return jax.lax.scan(step, x, jnp.arange(n_steps))[0]
+
+        fns = {"loop": loop, "loop_cond": loop_cond, "agent_cond": agent_updates("cond"),
+               "agent_select": agent_updates("select"), "vq": vq_updates, "rollout": rollout,
+               "rebuild": rebuild}
+        row = dict(members=n, label=args.label, steps=n_steps)
+        for p in pieces:
+            dt = _time(fns[p], (members, hp, keys), args.repeats)
+            per = dt / n_steps if p in ("loop", "loop_cond", "agent_cond", "agent_select", "vq") else dt
+            row[p + "_ms"] = 1e3 * per
+            print(f"members {n:3d} {p:13s} {1e3 * per:9.3f} ms"
+                  + (" per step" if per is not dt else ""), flush=True)
+        s = tr.sizes
+        if all(k + "_ms" in row for k in ("agent_cond", "vq", "rollout", "rebuild")):
+            est = (s["updates_per_iter"] * row["agent_cond_ms"] + s["vq_updates_per_iter"] * row["vq_ms"]
+                   + 2 * row["rollout_ms"] + row["rebuild_ms"] / cfg.graph_every)
+            row["iteration_estimate_ms"] = est
+            row["env_steps_per_s_member_estimate"] = s["steps_per_iter"] / (est / 1e3)
+            print(f"members {n:3d} iteration estimate {est:9.1f} ms -> "
+                  f"{row['env_steps_per_s_member_estimate']:,.0f} env steps/s per member", flush=True)
+        rows.append(row)
+        save_results(args.out, rows, preset=args.preset, overrides=overrides, label=args.label,
+                     xla_flags=os.environ.get("XLA_FLAGS", ""), complete=False)
+    cols = [p + "_ms" for p in pieces]
+    print("\n| members | " + " | ".join(cols) + " |\n|---:|" + "---:|" * len(cols))
+    for r in rows:
+        print(f"| {r['members']} | " + " | ".join(f"{r[c]:.3f}" for c in cols) + " |")
+    save_results(args.out, rows, preset=args.preset, overrides=overrides, label=args.label,
+                 xla_flags=os.environ.get("XLA_FLAGS", ""), sizes=dict(tr.sizes), complete=True)
+
+
+if __name__ == "__main__":
+    main()

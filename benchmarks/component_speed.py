@@ -11,6 +11,8 @@ Pieces, each jitted and vmapped over members, timed after a warm-up (median of `
   schedules as real branches (an unbatched update count, what the trainer does);
 - ``agent_select``: the same with a batched count, so ``vmap`` turns both conds into selects
   (actor and Polyak computed every step, one result kept);
+- ``agent_unrolled``: the same as blocks of ``actor_every`` updates, the first with the actor
+  (fixed at trace time: no cond, no wasted actor step; the Polyak step a select);
 - ``vq``: ``--steps`` VQ-VAE updates on recent observations;
 - ``rollout``: one episode of every env of a member (policy, MJX step, waypoints);
 - ``rebuild``: alpha (KDE), dead-code resampling and the graph rebuild.
@@ -51,7 +53,7 @@ def main():
     ap.add_argument("--members", default="1,4,16")
     ap.add_argument("--steps", type=int, default=200, help="updates (or loop steps) per timing")
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--pieces", default="loop,loop_cond,agent_cond,agent_select,vq,rollout,rebuild")
+    ap.add_argument("--pieces", default="loop,loop_cond,agent_cond,agent_select,agent_unrolled,vq,rollout,rebuild")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--label", default="", help="tag for the rows (e.g. the XLA_FLAGS variant)")
     ap.add_argument("--out", default=None)
@@ -91,9 +93,10 @@ def main():
         def agent_updates(mode):
             def f(ms, hps, ks):
                 def one(m, h, k):
-                    first = jnp.int32(0) if mode == "cond" else None
-                    a, met = tr.baseline.update_steps(m.agent, m.buffer, k, h, n_steps,
-                                                      cfg.batch_size, first_step=first)
+                    first = None if mode == "select" else jnp.int32(0)
+                    a, met = tr.baseline.update_steps(
+                        m.agent, m.buffer, k, h, n_steps, cfg.batch_size, first_step=first,
+                        schedule="unrolled" if mode == "unrolled" else "cond")
                     return a, met["critic_loss"]
                 return jax.vmap(one)(ms, hps, ks)
             return f
@@ -131,12 +134,13 @@ def main():
             return jax.lax.scan(step, x, jnp.arange(n_steps))[0]
 
         fns = {"loop": loop, "loop_cond": loop_cond, "agent_cond": agent_updates("cond"),
-               "agent_select": agent_updates("select"), "vq": vq_updates, "rollout": rollout,
+               "agent_select": agent_updates("select"),
+               "agent_unrolled": agent_updates("unrolled"), "vq": vq_updates, "rollout": rollout,
                "rebuild": rebuild}
         row = dict(members=n, label=args.label, steps=n_steps)
         for p in pieces:
             dt = _time(fns[p], (members, hp, keys), args.repeats)
-            per = dt / n_steps if p in ("loop", "loop_cond", "agent_cond", "agent_select", "vq") else dt
+            per = dt / n_steps if p.startswith(("loop", "agent", "vq")) else dt
             row[p + "_ms"] = 1e3 * per
             print(f"members {n:3d} {p:13s} {1e3 * per:9.3f} ms"
                   + (" per step" if per is not dt else ""), flush=True)

@@ -329,7 +329,7 @@ class Agent:
         return params, opt_state, value, q
 
     def update(self, state: AgentState, batch, graph_batch, key, hparams: dict,
-               schedule_step: jax.Array | None = None):
+               schedule_step: jax.Array | None = None, static_actor: bool | None = None):
         """One gradient step of critic, graph critic, and (on schedule) actor, alpha, targets.
 
         batch / graph_batch: `buffer.Batch` with obs, action, next_obs, goal (B, .), reward (B,).
@@ -337,6 +337,9 @@ class Agent:
         ``state.step``). Under ``vmap`` over seeds ``state.step`` is batched, which turns the
         ``lax.cond`` into a select that runs the actor every step; an unbatched count equal to
         it (all members make the same number of updates) keeps both real branches.
+        static_actor: a Python bool fixes the actor step at trace time (no ``lax.cond``: the
+        caller unrolls the schedule, see ``Baseline.update_steps``); then the Polyak update is
+        a select on the traced schedule (a few fused element-wise kernels), also no cond.
         Returns (new AgentState, metrics dict of float32 scalars, the same keys for both kinds).
         """
         check_agent_hparams(self.kind, hparams)
@@ -374,9 +377,13 @@ class Agent:
                     state.alpha_opt_state, jnp.float32(0), jnp.float32(0), jnp.float32(0))
 
         sched = state.step if schedule_step is None else jnp.asarray(schedule_step, jnp.int32)
-        do_actor = sched % self.actor_every == 0
-        (actor_params, actor_opt, log_alpha, alpha_opt, a_loss, al_loss,
-         entropy) = jax.lax.cond(do_actor, actor_step, skip_actor, None)
+        if static_actor is None:
+            do_actor = sched % self.actor_every == 0
+            actor_out = jax.lax.cond(do_actor, actor_step, skip_actor, None)
+        else:
+            do_actor = jnp.asarray(bool(static_actor))
+            actor_out = actor_step(None) if static_actor else skip_actor(None)
+        actor_params, actor_opt, log_alpha, alpha_opt, a_loss, al_loss, entropy = actor_out
 
         # Graph critic on its own (fully relabelled) batch.
         go, gg, go2 = norm(graph_batch.obs), norm(graph_batch.goal), norm(graph_batch.next_obs)
@@ -392,10 +399,12 @@ class Agent:
         online = (actor_params, critic_params, graph_params)
         targets = (state.target_actor_params, state.target_critic_params,
                    state.target_graph_params)
-        targets = jax.lax.cond(
-            do_target,
-            lambda t: jax.tree.map(lambda x, p: (1.0 - tau) * x + tau * p, t, online),
-            lambda t: t, targets)
+        polyak = lambda t: jax.tree.map(lambda x, p: (1.0 - tau) * x + tau * p, t, online)
+        if static_actor is None:
+            targets = jax.lax.cond(do_target, polyak, lambda t: t, targets)
+        else:
+            targets = jax.tree.map(lambda new, old: jnp.where(do_target, new, old),
+                                   polyak(targets), targets)
 
         new_state = state.replace(
             actor_params=actor_params, critic_params=critic_params, graph_params=graph_params,

@@ -176,12 +176,19 @@ class Baseline:
                 prefix + "final_distance": jnp.mean(dist)}
 
     def update_steps(self, agent_state: AgentState, buffer_state: BufferState, key, hparams: dict,
-                     n_updates: int, batch_size: int, first_step: jax.Array | None = None):
+                     n_updates: int, batch_size: int, first_step: jax.Array | None = None,
+                     schedule: str = "cond"):
         """`n_updates` (static) agent updates in a `lax.scan`, each on two fresh HER batches.
 
         ``first_step``: an unbatched update count equal to ``agent_state.step`` (e.g. iteration
         * n_updates when every iteration makes n_updates); under ``vmap`` it keeps the actor and
         target schedules real branches (see ``agents.update``).
+        ``schedule``: ``"cond"`` decides each step's actor update with a ``lax.cond``;
+        ``"unrolled"`` scans blocks of ``actor_every`` updates whose first one updates the actor
+        (fixed at trace time, no cond; the Polyak step is a select). It needs ``first_step`` a
+        multiple of ``actor_every`` (true when every call makes the same ``n_updates``) and
+        ``n_updates`` divisible by ``actor_every``; otherwise it falls back to ``"cond"``. Both
+        give the same updates.
 
         Returns (agent_state, metrics averaged over the steps; actor-only metrics over the
         actor steps only).
@@ -192,10 +199,12 @@ class Baseline:
         missing = sorted({"her_ratio", "graph_her_ratio"} - set(hparams))
         if missing:
             raise ValueError(f"hparams lack {missing} (see default_baseline_hparams)")
+        if schedule not in ("cond", "unrolled"):
+            raise ValueError(f"schedule must be 'cond' or 'unrolled', got {schedule!r}")
         reward_fn = self.env.reward
+        every = self.agent.actor_every
 
-        def _step(state, xs):
-            step_key, i = xs
+        def _step(state, step_key, i, static_actor=None):
             k_batch, k_graph, k_update = jax.random.split(step_key, 3)
             batch = self.buffer.sample_her(buffer_state, k_batch, batch_size,
                                            hparams["her_ratio"], reward_fn, self.future_cap)
@@ -203,10 +212,24 @@ class Baseline:
                                                  hparams["graph_her_ratio"], reward_fn,
                                                  self.future_cap)
             sched = None if first_step is None else first_step + i
-            return self.agent.update(state, batch, graph_batch, k_update, hparams, sched)
+            return self.agent.update(state, batch, graph_batch, k_update, hparams, sched,
+                                     static_actor=static_actor)
 
-        agent_state, per_step = jax.lax.scan(
-            _step, agent_state, (jax.random.split(key, n_updates), jnp.arange(n_updates)))
+        keys, idx = jax.random.split(key, n_updates), jnp.arange(n_updates)
+        if schedule == "unrolled" and first_step is not None and n_updates % every == 0:
+            def _block(state, xs):
+                mets = []
+                for j in range(every):
+                    state, met = _step(state, xs[0][j], xs[1][j], static_actor=(j == 0))
+                    mets.append(met)
+                return state, jax.tree.map(lambda *v: jnp.stack(v), *mets)
+
+            blocks = lambda x: x.reshape((n_updates // every, every) + x.shape[1:])
+            agent_state, per_block = jax.lax.scan(_block, agent_state, (blocks(keys), blocks(idx)))
+            per_step = jax.tree.map(lambda v: v.reshape((n_updates,) + v.shape[2:]), per_block)
+        else:
+            agent_state, per_step = jax.lax.scan(
+                lambda s, xs: _step(s, *xs), agent_state, (keys, idx))
         n_actor = jnp.maximum(jnp.sum(per_step["actor_updated"]), 1.0)
         metrics = {name: (jnp.sum(v) / n_actor if name in _ACTOR_METRICS else jnp.mean(v))
                    for name, v in per_step.items()}

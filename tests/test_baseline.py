@@ -217,3 +217,30 @@ def test_her_learns_open_maze_reliably(kind):
         result = learn_open_maze(kind, 80, seed=seed)  # 64,000 env steps
         print(f"open maze {kind} seed {seed}:", result)
         assert result["after"]["eval_success"] >= 0.8
+
+
+def test_unrolled_schedule_gives_the_cond_schedules_updates(kind="td3"):
+    """schedule='unrolled' (actor fixed at trace time, Polyak as a select) makes the same updates
+    as the per-step lax.cond, from a start that is not the first step; a bad name is an error."""
+    env = ToyPointEnv()
+    agent = make_agent(kind, 2, 2, env.action_low, env.action_high, hidden=(16, 16),
+                       actor_every=2, target_every=3)
+    bl = make_baseline(env, agent, make_buffer(10 * env.horizon, env.horizon, 2, 2), num_envs=E,
+                       updates_per_iter=6, batch_size=32, random_iterations=2)
+    hp = default_baseline_hparams(kind)
+    state = jax.jit(bl.init)(jax.random.PRNGKey(0))
+    state, _ = jax.jit(lambda s: bl.iteration(s, hp))(state)  # fills the buffer
+    agent_state = state.agent.replace(step=jnp.int32(6))
+    run = lambda sch: jax.jit(lambda a: bl.update_steps(a, state.buffer, jax.random.PRNGKey(5), hp,
+                                                        6, 32, first_step=jnp.int32(6),
+                                                        schedule=sch))(agent_state)
+    (a_cond, m_cond), (a_unr, m_unr) = run("cond"), run("unrolled")
+    chex.assert_trees_all_close(a_cond, a_unr, rtol=1e-5, atol=1e-5)
+    chex.assert_trees_all_close(m_cond, m_unr, rtol=1e-5, atol=1e-5)
+    assert float(m_unr["actor_updated"]) == pytest.approx(0.5)
+    # the targets moved (step 6 and 9 are Polyak steps), so the comparison saw them
+    assert not np.allclose(np.asarray(jax.tree.leaves(a_unr.target_critic_params)[0]),
+                           np.asarray(jax.tree.leaves(agent_state.target_critic_params)[0]))
+    with pytest.raises(ValueError, match="schedule"):
+        bl.update_steps(agent_state, state.buffer, jax.random.PRNGKey(0), hp, 2, 8,
+                        schedule="fast")

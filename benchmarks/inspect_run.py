@@ -35,14 +35,14 @@ def inspect_member(trainer, m, hp, key, n_picks: int = 4000):
     g = m.graph
     dist_fn = lambda a, b: trainer.agent.temporal_distance(m.agent, a, b)
     obs0 = env.reset(key).obs
-    d_start = graph_lib.geodesic_from_start(g, obs0, dist_fn, cfg.use_graph)
+    d_start = graph_lib.geodesic_from_start(g, obs0, dist_fn, hp["use_graph"])
     eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
     pick = jax.vmap(lambda k: curr_lib.sample_curriculum_goal(
         k, g.nodes, g.node_mask, d_start, eta, cfg.top_k, hp["reachable_only"])[1])
     idx = pick(jax.random.split(jax.random.fold_in(key, 1), n_picks))
     share = jnp.zeros(g.nodes.shape[0]).at[jnp.maximum(idx, 0)].add(1.0) / n_picks
     final = jnp.asarray(env.final_goals[0], jnp.float32)
-    plan = graph_lib.plan_path(g, obs0, final, dist_fn, cfg.max_waypoints, cfg.planning)
+    plan = graph_lib.plan_path(g, obs0, final, dist_fn, cfg.max_waypoints, hp["planning"])
     d_direct = dist_fn(obs0, final)
     return {"nodes_xy": env.xy(g.nodes), "node_mask": g.node_mask, "d_start": d_start,
             "eta": eta, "pick_share": share, "edge_count": jnp.sum(jnp.isfinite(g.edge_dist), 1),
@@ -61,16 +61,12 @@ def main():
     import jax
 
     from cqm_jax import checkpoint as ckpt
-    from cqm_jax import config as config_lib
     from cqm_jax.plots import draw_maze
-    from cqm_jax.train import make_env, members_of
+    from cqm_jax.train import load_run_config, make_env, members_of
     from cqm_jax.trainer import make_train
 
-    with open(os.path.join(args.run_dir, "config.json")) as f:
-        saved = json.load(f)
-    cfg = config_lib.from_dict(saved["config"])
-    sweeps = {k: list(v) for k, v in saved["sweeps"].items()}
-    labels, hp = members_of(cfg, sweeps)
+    cfg, sweeps, ablations = load_run_config(args.run_dir)
+    labels, hp = members_of(cfg, sweeps, ablations)
     env = make_env(cfg)  # image side and horizon overrides of the config
     trainer = make_train(cfg, env, n_members=len(labels))
     key = jax.random.key(cfg.seed)

@@ -4,7 +4,10 @@
 #
 #   bash benchmarks/reproduce.sh PRESET [SEEDS] [TIME_LIMIT_S] [OUT] [extra train flags...]
 #   bash benchmarks/reproduce.sh PointSpiralMaze 4 500 "$OUT"
-#   bash benchmarks/reproduce.sh AntUMaze 4 500 "$OUT" --curriculum false     # an ablation
+#   bash benchmarks/reproduce.sh AntUMaze 4 500 "$OUT" --curriculum false     # one ablation
+#   bash benchmarks/reproduce.sh PointSpiralMaze 4 540 "$OUT" --ablations
+#       # one program, 20 members: full/seed0..3 and no_curriculum, no_graph, no_planning,
+#       # no_goal_convergence x 4 seeds (the switches are traced; paper Fig. 9)
 #
 # The run directory (checkpoints, TensorBoard) stays in /tmp; OUT gets metrics.jsonl,
 # config.json, summary.json, curves.png, diag.json, diag.png, curves_redrawn.png (8 files at most).

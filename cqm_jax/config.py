@@ -1,10 +1,12 @@
 """Training configuration: one frozen dataclass, presets in ``configs/*.yaml``, validation.
 
-Fields split into *static* ones (shapes, capacities, counts, switches: they fix the compiled
+Fields split into *static* ones (shapes, capacities, counts, modes: they fix the compiled
 program) and *traced* ones (the scalars in :data:`TRACED`: learning rates, noise, thresholds,
-beta, kappa, ...), which travel as a pytree of float32 scalars so that a sweep can ``vmap`` them
-with no code change. Every constraint is checked on the host by :func:`validate` before anything
-is traced, and raises ``ValueError`` naming the field and the value.
+beta, kappa, the 0/1 ablation switches of :data:`SWITCHES`, ...), which travel as a pytree of
+float32 scalars so that a sweep can ``vmap`` them with no code change (so the full method and
+its ablations can be members of one program). Every constraint is checked on the host by
+:func:`validate` before anything is traced, and raises ``ValueError`` naming the field and the
+value.
 """
 
 from __future__ import annotations
@@ -21,7 +23,12 @@ CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file
 # Scalars that may be traced (and swept with vmap). Everything else is static.
 TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "policy_noise",
           "noise_clip", "action_l2", "sac_alpha_lr", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
-          "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only")
+          "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only",
+          "curriculum", "use_graph", "planning", "goal_convergence")
+
+# The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
+# YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
+SWITCHES = ("curriculum", "use_graph", "planning", "goal_convergence")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,11 +93,11 @@ class Config:
     # Measured (benchmarks/results/pointn_h100_session2_ab): 1 starved exploration when the
     # graph was disconnected; 4/4 seeds reached alpha 1 with 0, 2/4 with 1.
     reachable_only: float = 0.0
-    # --- ablations (paper Fig. 9)
-    curriculum: bool = True  # False: final goal only ("without curriculum")
-    use_graph: bool = True  # False: direct TemporalDist instead of geodesic ("without graph")
-    planning: bool = True  # False: no waypoints ("without planning")
-    goal_convergence: bool = True  # False: alpha = 0 ("without goal convergence")
+    # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
+    curriculum: float = 1.0  # 0: final goal only ("without curriculum")
+    use_graph: float = 1.0  # 0: direct TemporalDist instead of geodesic ("without graph")
+    planning: float = 1.0  # 0: no waypoints ("without planning")
+    goal_convergence: float = 1.0  # 0: alpha = 0 ("without goal convergence")
     landmarks: str = "codes"  # codes | replay ("landmarks from replay buffer")
     replay_candidates: int = 2048
     landmark_candidates: int = 2048  # image envs: recent observations scanned per rebuild for
@@ -123,6 +130,17 @@ def _coerce(name: str, value: Any) -> Any:
     """Turn a YAML/CLI value into the field's type, or raise naming the field."""
     default = FIELDS[name].default
     try:
+        if name in SWITCHES:  # 0/1 float; booleans and their words read as 1.0 / 0.0
+            if isinstance(value, str):
+                low = value.strip().lower()
+                if low in ("true", "yes", "on"):
+                    return 1.0
+                if low in ("false", "no", "off"):
+                    return 0.0
+                return float(low)
+            if isinstance(value, (bool, int, float)):
+                return float(value)
+            raise ValueError
         if isinstance(default, bool):
             if isinstance(value, str):
                 low = value.strip().lower()
@@ -155,8 +173,16 @@ def _coerce(name: str, value: Any) -> Any:
                 raise ValueError
             return value
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: cannot read {value!r} as {type(default).__name__}") from None
+        kind = "0/1 or true/false" if name in SWITCHES else type(default).__name__
+        raise ValueError(f"{name}: cannot read {value!r} as {kind}") from None
     return value
+
+
+def coerce_field(name: str, value: Any) -> Any:
+    """One YAML/CLI value read as field ``name`` would be (``--sweep`` values of switches)."""
+    if name not in FIELDS:
+        raise ValueError(f"config: unknown key {name!r}")
+    return _coerce(name, value)
 
 
 def from_dict(d: dict, base: Config | None = None) -> Config:
@@ -247,6 +273,8 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
         need(getattr(cfg, f) > 0, f, "must be positive")
     for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only"):
         need(0 <= getattr(cfg, f) <= 1, f, "must lie in [0, 1]")
+    for f in SWITCHES:
+        need(getattr(cfg, f) in (0, 1), f, "must be 0 or 1 (false or true)")
     for f in ("expl_noise", "policy_noise", "noise_clip", "action_l2", "goal_noise", "kappa", "eta_eps"):
         need(getattr(cfg, f) >= 0, f, "must be >= 0")
     need(cfg.cutoff > 0, "cutoff", "must be positive")

@@ -196,22 +196,27 @@ def _start_edges(graph: GraphState, start_obs, dist_fn, extra=None):
     return ds, jnp.where(edge, ds, jnp.inf), smin
 
 
+def _switch_on(flag) -> jax.Array:
+    """A 0/1 switch (Python bool, number or traced scalar) as a () bool: on when > 0.5."""
+    return jnp.asarray(flag, jnp.float32) > 0.5
+
+
 def geodesic_from_start(graph: GraphState, start_obs: jax.Array, dist_fn: Callable,
-                        use_graph: bool = True) -> jax.Array:
+                        use_graph: bool | float | jax.Array = True) -> jax.Array:
     """TemporalDist^G(phi(o_0) -> l_j) (Eq. 4) for every node j: (N,), inf if unreachable.
 
     The start joins the graph with edges start -> i by the same rule as ``build_graph`` (the
-    nearest node is always linked). ``use_graph=False`` is the "without graph" ablation
-    (Fig. 9): the direct TemporalDist(o_0 -> l_j) instead (inf only on empty slots).
+    nearest node is always linked). ``use_graph`` off (False or 0; a traced 0/1 is fine, both
+    results are computed and one kept) is the "without graph" ablation (Fig. 9): the direct
+    TemporalDist(o_0 -> l_j) instead (inf only on empty slots).
     """
     ds, ds_edge, _ = _start_edges(graph, start_obs, dist_fn)
-    if not use_graph:
-        return ds
-    return jnp.min(ds_edge[:, None] + graph.geodesic, axis=0)
+    geodesic = jnp.min(ds_edge[:, None] + graph.geodesic, axis=0)
+    return jnp.where(_switch_on(use_graph), geodesic, ds)
 
 
 def plan_path(graph: GraphState, start_obs: jax.Array, goal_obs: jax.Array, dist_fn: Callable,
-              max_waypoints: int, planning: bool = True) -> Plan:
+              max_waypoints: int, planning: bool | float | jax.Array = True) -> Plan:
     """Waypoints (phi(o_0), w_1..w_n, g) by shortest path through the graph (Sec. 4.3, Alg. 1).
 
     The start and goal join the graph: edges start -> i and start -> goal by the build rule
@@ -223,7 +228,8 @@ def plan_path(graph: GraphState, start_obs: jax.Array, goal_obs: jax.Array, dist
 
     Unreachable goal: route to the reachable node nearest to the goal by d(node -> goal), then
     the goal (``reachable`` False). Nothing reachable: the plan is the goal alone.
-    ``planning=False`` is the "without planning" ablation: the plan is the goal alone.
+    ``planning`` off (False or 0; a traced 0/1 is fine) is the "without planning" ablation:
+    the plan is the goal alone (same ``reachable`` and ``geodesic_length``).
     """
     w = max_waypoints
     if w < 1:
@@ -250,9 +256,7 @@ def plan_path(graph: GraphState, start_obs: jax.Array, goal_obs: jax.Array, dist
     j_fb = jnp.argmin(fb_dist).astype(jnp.int32)
     any_node = jnp.isfinite(fb_dist[j_fb])
     j_end = jnp.where(reachable, j_via, j_fb)
-    through = jnp.where(reachable, ~use_direct, any_node)
-    if not planning:
-        through = jnp.asarray(False)
+    through = jnp.where(reachable, ~use_direct, any_node) & _switch_on(planning)
     length = jnp.where(reachable, jnp.minimum(direct, via_cost[j_via]),
                        jnp.where(any_node, reach_cost[j_fb] + dg[j_fb], dsg))
 

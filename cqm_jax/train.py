@@ -4,6 +4,11 @@ The host only loops over compiled chunks (``Trainer.train_chunk``, a ``lax.scan`
 iterations): after each it logs metrics (JSONL + TensorBoard), updates the progress bar, redraws
 the plots and checkpoints every ``--checkpoint-every`` chunks and on Ctrl-C. ``--resume RUN_DIR``
 continues from the last checkpoint exactly (the resolved config is read from the run dir).
+
+Members are ablation groups x sweep points x seeds: ``--sweep NAME=V1,V2`` vmaps a traced
+hyperparameter, ``--ablations`` adds the paper's four ablations (Fig. 9) next to the full
+method (``full``, ``no_curriculum``, ``no_graph``, ``no_planning``, ``no_goal_convergence``), all
+in one compiled program.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ import envs_mjx
 from cqm_jax import checkpoint as ckpt
 from cqm_jax import config as config_lib
 from cqm_jax import sharding
-from cqm_jax.config import TRACED, Config
+from cqm_jax.config import SWITCHES, TRACED, Config
 from cqm_jax.trainer import hparams_from_config, make_train
 
 FIELD_HELP = {
@@ -65,10 +70,10 @@ FIELD_HELP = {
     "kappa": "alpha slope kappa (Eq. 6)", "kde_bandwidth": "KDE bandwidth (z-normalised)",
     "kde_samples": "achieved samples (and final-goal examples) in the KDE",
     "reachable_only": "1: drop start-unreachable landmarks from Eq. 5's top-k (ours); 0: as Eq. 5",
-    "curriculum": "false: final goal only (ablation)",
-    "use_graph": "false: direct temporal distance, no geodesic (ablation)",
-    "planning": "false: no waypoints (ablation)",
-    "goal_convergence": "false: alpha = 0 (ablation)",
+    "curriculum": "0/false: final goal only (ablation; traced, --sweep curriculum=0,1 works)",
+    "use_graph": "0/false: direct temporal distance, no geodesic (ablation; traced)",
+    "planning": "0/false: no waypoints (ablation; traced)",
+    "goal_convergence": "0/false: alpha = 0 (ablation; traced)",
     "landmarks": "codes (decoded VQ codes) or replay (quantised replay observations; ablation)",
     "replay_candidates": "candidates for landmarks=replay", "seed": "root PRNG seed",
     "seeds": "independent seeds per sweep point (vmapped)",
@@ -88,6 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="continue the run in RUN_DIR from its last checkpoint")
     ap.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
                     help=f"vmap a traced hyperparameter over values; one of {list(TRACED)}")
+    ap.add_argument("--ablations", action="store_true",
+                    help="members: the full method and each ablation of paper Fig. 9 "
+                         f"({', '.join(ABLATIONS)}), each x --seeds (and x --sweep), "
+                         "in one compiled program; labels like no_graph/seed0")
     ap.add_argument("--no-progress", action="store_true", help="plain log lines, no progress bar")
     ap.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                     help="stop (with a checkpoint) after the chunk that passes this wall time")
@@ -98,6 +107,13 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+# ``--ablations``: member groups (label prefix: the switch turned off), the full method first.
+_ABLATED = {"no_curriculum": "curriculum", "no_graph": "use_graph", "no_planning": "planning",
+            "no_goal_convergence": "goal_convergence"}
+ABLATIONS = {"full": {f: 1.0 for f in SWITCHES},
+             **{name: {f: float(f != off) for f in SWITCHES} for name, off in _ABLATED.items()}}
+
+
 def parse_sweeps(items: list[str]) -> dict[str, list[float]]:
     sweeps = {}
     for item in items:
@@ -105,31 +121,64 @@ def parse_sweeps(items: list[str]) -> dict[str, list[float]]:
         name = name.strip().replace("-", "_")
         if name not in TRACED:
             raise ValueError(f"--sweep: {name!r} is not a traced hyperparameter; one of {list(TRACED)}")
+        read = ((lambda v: config_lib.coerce_field(name, v)) if name in SWITCHES
+                else float)  # switches also read true/false
         try:
-            vals = [float(v) for v in values.split(",") if v.strip()]
+            vals = [read(v) for v in values.split(",") if v.strip()]
         except ValueError:
-            raise ValueError(f"--sweep {name}: values must be numbers, got {values!r}") from None
+            what = "0/1 or true/false" if name in SWITCHES else "numbers"
+            raise ValueError(f"--sweep {name}: values must be {what}, got {values!r}") from None
         if not vals:
             raise ValueError(f"--sweep {name}: no values given")
         sweeps[name] = vals
     return sweeps
 
 
-def members_of(cfg: Config, sweeps: dict[str, list[float]]):
-    """(labels, stacked hparams) for every sweep point x seed."""
-    base = hparams_from_config(cfg)
+def member_points(cfg: Config, sweeps: dict[str, list[float]], ablations: bool = False):
+    """[(label prefix, overrides of traced fields)] for every ablation group x sweep point:
+    ``("no_graph/critic_lr=0.001", {...})``; the prefix is "" with neither. Each point's config
+    is validated like a flag."""
+    if ablations:
+        clash = sorted(set(sweeps) & set(SWITCHES))
+        if clash:
+            raise ValueError(f"--ablations sets {list(SWITCHES)} itself; do not also sweep {clash}")
+        for f in SWITCHES:
+            if getattr(cfg, f) != 1:
+                raise ValueError(f"{f}: --ablations needs the full method as the base "
+                                 f"(leave {f} at 1), got {getattr(cfg, f)!r}")
+    groups = list(ABLATIONS.items()) if ablations else [("", {})]
     names = list(sweeps)
+    points = []
+    for group, switches in groups:
+        for values in itertools.product(*[sweeps[n] for n in names]):
+            over = {**switches, **dict(zip(names, values))}
+            config_lib.validate(cfg.replace(**over))  # each sweep value is checked like a flag
+            tag = "/".join(t for t in (group, ",".join(f"{n}={v:g}" for n, v in zip(names, values)))
+                           if t)
+            points.append((tag, over))
+    return points
+
+
+def members_of(cfg: Config, sweeps: dict[str, list[float]], ablations: bool = False):
+    """(labels, stacked hparams) for every (ablation group x) sweep point x seed: labels
+    ``seed0``, ``critic_lr=0.001/seed0``, ``full/seed0``, ``no_graph/critic_lr=0.001/seed0``."""
     labels, rows = [], []
-    for point in itertools.product(*[sweeps[n] for n in names]) if names else [()]:
-        sub = cfg.replace(**dict(zip(names, point)))
-        config_lib.validate(sub)  # each sweep value is checked like a flag
+    for tag, over in member_points(cfg, sweeps, ablations):
+        hp = hparams_from_config(cfg.replace(**over))
         for s in range(cfg.seeds):
-            tag = ",".join(f"{n}={v:g}" for n, v in zip(names, point))
             labels.append(f"{tag}/seed{s}" if tag else f"seed{s}")
-            rows.append({**base, **{("alpha_lr" if n == "sac_alpha_lr" else n): jnp.float32(v)
-                                    for n, v in zip(names, point)}})
-    hp = {k: jnp.stack([r[k] for r in rows]) for k in base}
+            rows.append(hp)
+    hp = {k: jnp.stack([r[k] for r in rows]) for k in rows[0]}
     return labels, hp
+
+
+def load_run_config(run_dir: str):
+    """(config, sweeps, ablations) of a run directory's ``config.json`` (what ``run`` wrote)."""
+    with open(os.path.join(run_dir, "config.json")) as f:
+        saved = json.load(f)
+    cfg = config_lib.from_dict(saved["config"])
+    sweeps = {k: list(v) for k, v in saved["sweeps"].items()}
+    return cfg, sweeps, bool(saved.get("ablations", False))
 
 
 def resolve_config(args) -> Config:
@@ -207,13 +256,15 @@ def state_bytes(abstract_state) -> dict:
 
 
 def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_bar: bool = True,
-        max_chunks: int | None = None, time_limit: float | None = None) -> dict:
+        max_chunks: int | None = None, time_limit: float | None = None,
+        ablations: bool = False) -> dict:
     """Train; returns a summary dict. ``max_chunks`` (tests) or ``time_limit`` (seconds of wall
-    time, compile included) stop early, with a checkpoint; ``--resume`` continues."""
+    time, compile included) stop early, with a checkpoint; ``--resume`` continues.
+    ``ablations``: the full method and each ablation as member groups (``members_of``)."""
     from cqm_jax import plots
     env = make_env(cfg)
     config_lib.validate(cfg, env.horizon)
-    labels, hp = members_of(cfg, sweeps)
+    labels, hp = members_of(cfg, sweeps, ablations)
     trainer = make_train(cfg, env, n_members=len(labels))
     sizes = trainer.sizes
     nbytes = state_bytes(jax.eval_shape(trainer.init, jax.random.key(cfg.seed)))
@@ -246,7 +297,7 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
         open(metrics_path, "w").close()
         ckpt.write_json_atomic(os.path.join(run_dir, "config.json"),
                                {"config": dataclasses.asdict(cfg), "sweeps": sweeps,
-                                "members": labels})
+                                "ablations": ablations, "members": labels})
     compiled = chunk_fn.lower(state, hp).compile()
     compile_s = time.perf_counter() - t0
     print(f"[cqm] {cfg.env}: {len(labels)} member(s), {sizes['n_chunks']} chunks of "
@@ -300,7 +351,7 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
             out_of_time = time_limit is not None and time.perf_counter() - t0 > time_limit
             done = chunk + 1 == last_chunk or out_of_time
             if (chunk + 1) % cfg.plot_every == 0 or done or interrupt.flag:
-                _draw(plots, trainer, state, rows_all, labels, run_dir)
+                _draw(plots, trainer, state, hp, rows_all, labels, run_dir)
             if (chunk + 1) % cfg.checkpoint_every == 0 or done or interrupt.flag:
                 ckpt.save(ckpt_dir, chunk + 1, state, {"chunk": chunk + 1, "rows": len(rows_all)})
             if out_of_time:
@@ -327,9 +378,10 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
     return summary
 
 
-def _draw(plots, trainer, state, rows, labels, run_dir):
+def _draw(plots, trainer, state, hp, rows, labels, run_dir):
     plots.plot_curves(rows, labels, os.path.join(run_dir, "curves.png"))
     m0 = jax.tree.map(lambda x: x[0], state.members)
+    hp0 = jax.tree.map(lambda x: x[0], hp)
     m = jax.device_get(m0)
     env = trainer.env
     title = f"{env.name} {labels[0]} at {rows[-1]['env_steps']:,} env steps"
@@ -343,7 +395,7 @@ def _draw(plots, trainer, state, rows, labels, run_dir):
         if "example_plan" not in _JIT_CACHE or _JIT_CACHE["example_plan"][0] is not trainer:
             _JIT_CACHE["example_plan"] = (trainer, jax.jit(trainer.example_plan))
         key = jax.random.fold_in(jax.random.key(trainer.cfg.seed), rows[-1]["env_steps"])
-        start, wps, count, wp_states = jax.device_get(_JIT_CACHE["example_plan"][1](m0, key))
+        start, wps, count, wp_states = jax.device_get(_JIT_CACHE["example_plan"][1](m0, key, hp0))
         plots.plot_curriculum_images(
             m.images.last_goal_images, m.last_is_final, start, wps[:int(count)],
             env.xy(wp_states[:int(count)]), os.path.join(run_dir, "curriculum_goals.png"),
@@ -357,24 +409,24 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.resume:
-            with open(os.path.join(args.resume, "config.json")) as f:
-                saved = json.load(f)
-            cfg = config_lib.from_dict(saved["config"])
-            sweeps = {k: list(v) for k, v in saved["sweeps"].items()}
+            cfg, sweeps, ablations = load_run_config(args.resume)
             run_dir = args.resume
         else:
             cfg = resolve_config(args)
             sweeps = parse_sweeps(args.sweep)
+            ablations = args.ablations
             if cfg.env not in envs_mjx.list_envs():
                 raise ValueError(f"env: unknown name {cfg.env!r}; known envs: {envs_mjx.list_envs()}")
             run_dir = args.run_dir or os.path.join("runs", f"{cfg.env}-{time.strftime('%Y%m%d-%H%M%S')}")
         config_lib.validate(cfg, make_env(cfg).horizon)
+        member_points(cfg, sweeps, ablations)  # --ablations / --sweep clashes, before building
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     try:
         summary = run(cfg, run_dir, sweeps, resume=bool(args.resume),
-                      progress_bar=not args.no_progress, time_limit=args.time_limit)
+                      progress_bar=not args.no_progress, time_limit=args.time_limit,
+                      ablations=ablations)
     except ckpt.CheckpointError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -15,7 +15,12 @@ One CQM iteration (paper Algorithm 1, SPEC section 2) for the E parallel envs of
      which gives the success metrics (not stored, not counted as env steps).
 
 The loop grows from the plain HER baseline (``cqm_jax.baseline``): its rollout and update
-steps are reused, and ``curriculum=False`` is exactly that baseline's final-goal training.
+steps are reused, and ``curriculum=0`` is exactly that baseline's final-goal training.
+
+The paper's ablation switches (``curriculum``, ``use_graph``, ``planning``,
+``goal_convergence``; Fig. 9) are traced 0/1 hyperparameters like the learning rates: both
+paths are computed and ``jnp.where`` keeps one, so the full method and each ablation can be
+members of one compiled program (``train.py --ablations``).
 
 Image envs (-Viz; see docs/VISION.md): the agent's critics encode images (``agents``), the RL
 buffer keeps each image with its state (``buffer.ImageBuffer``) and its recent end is the VQ
@@ -116,6 +121,11 @@ def hparams_from_config(cfg: Config) -> dict:
     return hp
 
 
+def _on(hp: dict, name: str) -> jax.Array:
+    """A traced 0/1 ablation switch of ``hp`` as a () bool (on when > 0.5)."""
+    return jnp.asarray(hp[name], jnp.float32) > 0.5
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Trainer:
     """Static pieces bound by :func:`make_train`; ``init`` and ``train_chunk`` are pure."""
@@ -178,29 +188,30 @@ class Trainer:
         return lambda a, b: self.agent.temporal_distance(agent_state, a, b)
 
     def _choose_goals(self, m: MemberState, key, hp, obs0, final_goal, random_phase):
-        """Step 1: curriculum goal (Eq. 5), final goal with probability alpha (Eq. 6)."""
+        """Step 1: curriculum goal (Eq. 5), final goal with probability alpha (Eq. 6); the
+        final goal for every env without curriculum (``hp["curriculum"]`` 0)."""
         cfg, env = self.cfg, self.env
         n = cfg.num_envs
-        if not cfg.curriculum:
-            return final_goal, jnp.ones((n,), bool)
         k_pick, k_noise, k_mix = jax.random.split(key, 3)
         dist_fn = self._dist_fn(m.agent)
         g = m.graph
-        d_start = jax.vmap(lambda o: graph_lib.geodesic_from_start(g, o, dist_fn, cfg.use_graph))(obs0)
+        d_start = jax.vmap(lambda o: graph_lib.geodesic_from_start(g, o, dist_fn,
+                                                                   hp["use_graph"]))(obs0)
         eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
         pick = lambda k, d: curr_lib.sample_curriculum_goal(k, g.nodes, g.node_mask, d, eta, cfg.top_k,
                                                             hp["reachable_only"])
         goal_c, idx = jax.vmap(pick)(jax.random.split(k_pick, n), d_start)
         noise = jax.random.uniform(k_noise, (n, 2), minval=-1.0, maxval=1.0) * hp["goal_noise"]
         goal_c = env.goal_noise_xy(goal_c, noise)
-        use_final = (jax.random.uniform(k_mix, (n,)) < m.alpha) | (idx < 0) | random_phase
+        use_final = ((jax.random.uniform(k_mix, (n,)) < m.alpha) | (idx < 0) | random_phase
+                     | ~_on(hp, "curriculum"))
         return jnp.where(use_final[:, None], final_goal, goal_c), use_final
 
-    def _plan(self, m: MemberState, obs0, goals):
+    def _plan(self, m: MemberState, hp, obs0, goals):
         cfg = self.cfg
         dist_fn = self._dist_fn(m.agent)
         return jax.vmap(lambda o, g: graph_lib.plan_path(
-            m.graph, o, g, dist_fn, cfg.max_waypoints, cfg.planning))(obs0, goals)
+            m.graph, o, g, dist_fn, cfg.max_waypoints, hp["planning"]))(obs0, goals)
 
     def _reset(self, key):
         return jax.vmap(self.env.reset)(jax.random.split(key, self.cfg.num_envs))
@@ -209,9 +220,10 @@ class Trainer:
         """Steps 2-3: plan from each env's o_0 to its goal (``state0.goal``), follow waypoints."""
         env, n = self.env, self.cfg.num_envs
         if self.image:
-            plan, wp_states = self._plan_image(m, state0.obs, state0.goal, state0.goal_state)
+            plan, wp_states = self._plan_image(m, hp, state0.obs, state0.goal,
+                                               state0.goal_state)
         else:
-            plan = self._plan(m, state0.obs, state0.goal)
+            plan = self._plan(m, hp, state0.obs, state0.goal)
         # TemporalDist counts a goal first reached on step n as n - 1 (rewards are r(o_{t+1}, g)),
         # so a waypoint's step budget is its distance + 1.
         plan = plan.replace(budgets=plan.budgets + 1.0)
@@ -243,15 +255,15 @@ class Trainer:
 
     def _choose_goals_image(self, m: MemberState, key, hp, state0, random_phase):
         """Step 1 for images: a landmark (image and state) by Eq. 5, the final goal with
-        probability alpha. Returns (goal images, goal states, is_final)."""
+        probability alpha (every env without curriculum). Returns (goal images, goal states,
+        is_final)."""
         cfg, n = self.cfg, self.cfg.num_envs
         final_img, final_state = state0.goal, state0.goal_state
-        if not cfg.curriculum:
-            return final_img, final_state, jnp.ones((n,), bool)
         k_pick, k_mix = jax.random.split(key)
         ge, dist = self._embedded(m)
         e0 = self.agent.embed(m.agent, state0.obs)
-        d_start = jax.vmap(lambda e: graph_lib.geodesic_from_start(ge, e, dist, cfg.use_graph))(e0)
+        d_start = jax.vmap(lambda e: graph_lib.geodesic_from_start(ge, e, dist,
+                                                                   hp["use_graph"]))(e0)
         g = m.graph
         eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
         node_states = self._node_states(m)
@@ -259,18 +271,19 @@ class Trainer:
                                                             cfg.top_k, hp["reachable_only"])
         state_c, idx = jax.vmap(pick)(jax.random.split(k_pick, n), d_start)
         img_c = g.nodes[jnp.maximum(idx, 0)]
-        use_final = (jax.random.uniform(k_mix, (n,)) < m.alpha) | (idx < 0) | random_phase
+        use_final = ((jax.random.uniform(k_mix, (n,)) < m.alpha) | (idx < 0) | random_phase
+                     | ~_on(hp, "curriculum"))
         img = jnp.where(use_final[:, None, None, None], final_img, img_c)
         return img, jnp.where(use_final[:, None], final_state, state_c), use_final
 
-    def _plan_image(self, m: MemberState, obs0, goal_img, goal_state):
+    def _plan_image(self, m: MemberState, hp, obs0, goal_img, goal_state):
         """Plans on embeddings; returns the plan with waypoint *images* and their states
         (B, W, state_size) (graph nodes' landmark states, then the goal's)."""
         cfg = self.cfg
         ge, dist = self._embedded(m)
         e0, eg = self.agent.embed(m.agent, obs0), self.agent.embed(m.agent, goal_img)
         plan = jax.vmap(lambda o, g: graph_lib.plan_path(ge, o, g, dist, cfg.max_waypoints,
-                                                         cfg.planning))(e0, eg)
+                                                         hp["planning"]))(e0, eg)
         is_node = plan.node_idx >= 0
         safe = jnp.maximum(plan.node_idx, 0)
         imgs = jnp.where(is_node[..., None, None, None], m.graph.nodes[safe], goal_img[:, None])
@@ -312,10 +325,10 @@ class Trainer:
         return jax.lax.map(fn, x, batch_size=min(chunk, x.shape[0]))
 
     def _alpha(self, kl, hp):
-        """Eq. 6's mixture weight, or 0 for the "without goal convergence" ablation."""
-        if not self.cfg.goal_convergence:
-            return 0.0
-        return curr_lib.mixture_alpha(kl, hp["beta"], hp["kappa"])
+        """Eq. 6's mixture weight, or 0 for the "without goal convergence" ablation
+        (``hp["goal_convergence"]`` 0)."""
+        return jnp.where(_on(hp, "goal_convergence"),
+                         curr_lib.mixture_alpha(kl, hp["beta"], hp["kappa"]), 0.0)
 
     def _rebuild_image(self, m: MemberState, key, hp) -> MemberState:
         """Step 5 for images: alpha from the KDE KL on VQ latents (final-goal examples rendered
@@ -343,11 +356,12 @@ class Trainer:
                          curriculum=curr_lib.reset_counts(m.curriculum),
                          images=m.images.replace(landmarks=lm))
 
-    def example_plan(self, m: MemberState, key):
+    def example_plan(self, m: MemberState, key, hp):
         """One planned route from a reset to a final goal, for plots (paper Fig. 6 right):
-        (start image, waypoint images (W, ...), number used, their states (W, state_size))."""
+        (start image, waypoint images (W, ...), number used, their states (W, state_size)).
+        ``hp``: this member's hyperparameters (its ``planning`` switch)."""
         s0 = jax.vmap(self.env.reset)(key[None])
-        plan, states = self._plan_image(m, s0.obs, s0.goal, s0.goal_state)
+        plan, states = self._plan_image(m, hp, s0.obs, s0.goal, s0.goal_state)
         return s0.obs[0], plan.waypoints[0], plan.count[0], states[0]
 
     # ------------------------------------------------------------------ storage

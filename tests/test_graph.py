@@ -222,6 +222,33 @@ def test_geodesic_from_start_and_no_graph_ablation():
     assert np.all(np.isinf(geo[~nm])) and np.all(np.isinf(direct[~nm]))  # x=10 cut off
 
 
+def test_ablation_switches_traced_match_the_static_paths():
+    """``use_graph`` and ``planning`` as traced 0/1 arguments (one trace for both values, and
+    vmapped over members) give exactly what the Python bools give."""
+    g = chain_graph(xs=(0, 2, 4, 10))
+    start, goal = jnp.array([-0.5, 0.0, 0.0]), jnp.array([4.5, 0.0, 0.0])
+
+    def both(use_graph, planning):
+        return (G.geodesic_from_start(g, start, euclid, use_graph),
+                G.plan_path(g, start, goal, euclid, 5, planning))
+
+    traced = jax.jit(chex.assert_max_traces(both, n=1))
+    for on in (True, False):
+        geo, plan = traced(jnp.float32(on), jnp.float32(on))
+        ref_geo, ref_plan = both(on, on)  # the Python-bool (static) path
+        np.testing.assert_array_equal(np.asarray(geo), np.asarray(ref_geo))
+        chex.assert_trees_all_equal(plan, ref_plan)
+    (geo1, plan1), (geo0, plan0) = both(True, True), both(False, False)
+    assert int(plan1.count) == 4 and int(plan0.count) == 1  # 0 -> 2 -> 4 -> goal; goal alone
+    np.testing.assert_array_equal(np.asarray(plan0.waypoints[0]), np.asarray(goal))
+    assert bool(plan0.reachable) and float(plan0.geodesic_length) == float(plan1.geodesic_length)
+    assert np.isinf(np.asarray(geo1)).sum() == np.isinf(np.asarray(geo0)).sum() + 1  # x=10
+    # vmapped over members with different switch values, as in the trainer
+    geo, plan = jax.jit(jax.vmap(both))(jnp.array([1.0, 0.0]), jnp.array([0.0, 1.0]))
+    np.testing.assert_array_equal(np.asarray(geo), np.stack([geo1, geo0]))
+    np.testing.assert_array_equal(np.asarray(plan.count), [1, 4])
+
+
 def test_cutoff_is_traced_and_vmaps_over_a_sweep():
     cands = jnp.asarray(CHAIN)
 

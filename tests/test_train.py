@@ -1,5 +1,6 @@
 """The CQM trainer end to end on the tiny config: a two-chunk run through ``train.run``, seeds,
-determinism, resume, a single trace, config validation and checkpoint refusal.
+determinism, resume, a single trace, the traced ablation switches and ``--ablations`` members,
+config validation and checkpoint refusal.
 
 Every compiled run here uses one config (``configs/tiny.yaml`` with two seeds) and, through the
 ``shared_jit`` fixture, one ``Trainer`` and one set of jitted functions, as one long-lived process
@@ -11,6 +12,7 @@ Validation tests stub out ``make_train``: they prove that the error comes before
 built or compiled.
 """
 
+import dataclasses
 import json
 import math
 import os
@@ -128,7 +130,8 @@ def test_tiny_run_end_to_end(run_a, env):
     with open(os.path.join(run_dir, "config.json")) as f:
         saved = json.load(f)
     assert config_lib.from_dict(saved["config"]) == CFG
-    assert saved["members"] == LABELS and saved["sweeps"] == {}
+    assert saved["members"] == LABELS and saved["sweeps"] == {} and saved["ablations"] is False
+    assert train.load_run_config(run_dir) == (CFG, {}, False)
     for png in ("curves.png", "graph.png"):
         with open(os.path.join(run_dir, png), "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n", png
@@ -222,6 +225,13 @@ def test_train_chunk_traces_once(trainer):
     np.testing.assert_allclose(hp_sweep["critic_lr"], [3e-4, 1e-3])
     chunk.trace(out, hp_sweep)  # same member count, new values: no retrace
 
+    # the ablation switches are traced too: members with and without curriculum, same program
+    labels, hp_ablate = train.members_of(CFG.replace(seeds=1), train.parse_sweeps(
+        ["curriculum=0,1"]))
+    assert labels == ["curriculum=0/seed0", "curriculum=1/seed0"]
+    np.testing.assert_array_equal(hp_ablate["curriculum"], [0.0, 1.0])
+    chunk.trace(out, hp_ablate)
+
 
 def test_restored_state_has_the_types_of_a_fresh_one(trainer, restore, run_a):
     """A checkpoint keeps shapes and dtypes but not JAX's weak types, so a weak-typed leaf in the
@@ -234,6 +244,107 @@ def test_restored_state_has_the_types_of_a_fresh_one(trainer, restore, run_a):
     weak = [jax.tree_util.keystr(p) for p, x in flat if x.weak_type]
     assert not weak, f"weak-typed state leaves, not weak once restored: {weak}"
     assert jax.tree.map(kind, restored) == jax.tree.map(kind, abstract)
+
+
+# ---- 5b. ablation switches -------------------------------------------------------------------
+def test_ablation_switches_off_in_the_compiled_trainer(run_copy, run_a):
+    """All four switches off as traced values of the same compiled program (no new compile):
+    resume the reference run at chunk 1 with a one-point sweep. Then every goal is the final
+    goal, every plan the goal alone, and alpha is 0 from the next rebuild on (the last row;
+    the reference's alpha there is > 0)."""
+    shutil.rmtree(os.path.join(run_copy, "checkpoints", "2"))
+    off = {f: [0.0] for f in config_lib.SWITCHES}
+    summary = train.run(CFG, run_copy, off, resume=True, progress_bar=False)
+    assert summary["chunks_done"] == 1
+    assert summary["members"] == ["curriculum=0,use_graph=0,planning=0,goal_convergence=0/seed"
+                                  + str(s) for s in range(2)]
+    n = CFG.iters_per_chunk
+    rows = [json.loads(line) for line in metrics_lines(run_copy)][n:]
+    ref = [json.loads(line) for line in metrics_lines(run_a[0])][n:]
+    assert len(rows) == len(ref) == n
+    for r in rows:
+        assert r["final_goal_share"] == [1.0, 1.0] and r["waypoints"] == [1.0, 1.0]
+        assert all(math.isfinite(x) for x in r["critic_loss"] + r["success_any"])
+    assert rows[-1]["alpha"] == [0.0, 0.0]
+    assert all(a > 0 for a in ref[-1]["alpha"])
+
+
+def test_ablation_switches_read_and_validated():
+    """The four switches are traced floats: YAML/CLI true/false/yes/no/on/off and 0/1 read as
+    1.0/0.0, anything else is refused naming the field and the value."""
+    assert set(config_lib.SWITCHES) <= set(config_lib.TRACED)
+    for f in config_lib.SWITCHES:
+        assert getattr(config_lib.Config(), f) == 1.0
+        for v, want in (("true", 1.0), ("False", 0.0), ("off", 0.0), ("1", 1.0), ("0", 0.0),
+                        (True, 1.0), (False, 0.0), (0, 0.0), (1.0, 1.0)):
+            cfg = config_lib.from_dict({f: v})
+            assert getattr(cfg, f) == want and isinstance(getattr(cfg, f), float), (f, v)
+            config_lib.validate(cfg)
+        with pytest.raises(ValueError, match=f"{f}: cannot read 'maybe'"):
+            config_lib.from_dict({f: "maybe"})
+        for bad in (0.5, 2, -1):
+            with pytest.raises(ValueError, match=rf"{f}: must be 0 or 1.*got {float(bad)}"):
+                config_lib.validate(config_lib.from_dict({f: bad}))
+    # the Python API may still pass bools
+    config_lib.validate(config_lib.Config().replace(curriculum=False))
+    from cqm_jax.trainer import hparams_from_config
+    hp = hparams_from_config(config_lib.Config().replace(planning=False))
+    assert hp["planning"].dtype == np.float32 and float(hp["planning"]) == 0.0
+    assert float(hp["curriculum"]) == 1.0
+
+
+def test_members_of_ablations_labels_and_values():
+    labels, hp = train.members_of(CFG, {}, ablations=True)
+    groups = ["full", "no_curriculum", "no_graph", "no_planning", "no_goal_convergence"]
+    assert labels == [f"{g}/seed{s}" for g in groups for s in range(2)]
+    off = {"no_curriculum": "curriculum", "no_graph": "use_graph", "no_planning": "planning",
+           "no_goal_convergence": "goal_convergence"}
+    for f in config_lib.SWITCHES:
+        want = [0.0 if off.get(lab.split("/")[0]) == f else 1.0 for lab in labels]
+        np.testing.assert_array_equal(hp[f], want, err_msg=f)
+    np.testing.assert_allclose(hp["critic_lr"], CFG.critic_lr)
+    # crossed with a sweep (ablation group, then sweep point, then seed)
+    labels, hp = train.members_of(CFG.replace(seeds=1), {"critic_lr": [3e-4, 1e-3]}, True)
+    assert labels == [f"{g}/critic_lr={v}/seed0" for g in groups for v in ("0.0003", "0.001")]
+    np.testing.assert_allclose(hp["critic_lr"], [3e-4, 1e-3] * 5)
+    np.testing.assert_array_equal(hp["use_graph"], [1, 1, 1, 1, 0, 0, 1, 1, 1, 1])
+    assert {k: v.shape for k, v in hp.items()} == {k: (10,) for k in hp}
+    # a sweep over a switch without --ablations; switch sweeps read true/false too
+    assert train.parse_sweeps(["goal-convergence=false,1"]) == {"goal_convergence": [0.0, 1.0]}
+    labels, hp = train.members_of(CFG, {"goal_convergence": [0.0, 1.0]})
+    assert labels == ["goal_convergence=0/seed0", "goal_convergence=0/seed1",
+                      "goal_convergence=1/seed0", "goal_convergence=1/seed1"]
+    np.testing.assert_array_equal(hp["goal_convergence"], [0, 0, 1, 1])
+    # refused: sweeping a switch --ablations sets, a base with a switch off, a non-0/1 sweep value
+    with pytest.raises(ValueError, match=r"--ablations.*\['planning'\]"):
+        train.members_of(CFG, {"planning": [0.0, 1.0]}, ablations=True)
+    with pytest.raises(ValueError, match=r"use_graph: --ablations needs the full method.*0\.0"):
+        train.members_of(CFG.replace(use_graph=0.0), {}, ablations=True)
+    with pytest.raises(ValueError, match=r"curriculum: must be 0 or 1.*0\.5"):
+        train.members_of(CFG, train.parse_sweeps(["curriculum=0.5,1"]))
+
+
+def test_main_ablations_reach_run_and_resume_restores_them(tmp_path, monkeypatch):
+    """``--ablations`` reaches ``run`` (which saves it in config.json); ``--resume`` reads it."""
+    seen = []
+    monkeypatch.setattr(train, "run", lambda cfg, run_dir, sweeps, **kw: seen.append(
+        (cfg, sweeps, kw["ablations"])) or {"interrupted": False})
+    run_dir = str(tmp_path / "run")
+    argv = ["--preset", "tiny", "--ablations", "--sweep", "critic_lr=1e-3,3e-4", "--run-dir",
+            run_dir, "--no-progress"]
+    assert train.main(argv) == 0
+    assert seen[-1] == (config_lib.load_preset("tiny"), {"critic_lr": [1e-3, 3e-4]}, True)
+    os.makedirs(run_dir)
+    ckpt.write_json_atomic(os.path.join(run_dir, "config.json"),
+                           {"config": dataclasses.asdict(CFG), "sweeps": {"critic_lr": [1e-3]},
+                            "ablations": True, "members": []})
+    assert train.main(["--resume", run_dir, "--no-progress"]) == 0
+    assert seen[-1] == (CFG, {"critic_lr": [1e-3]}, True)
+    # a run dir written before --ablations existed resumes without them
+    saved = {"config": {**dataclasses.asdict(CFG), "planning": False}, "sweeps": {}, "members": []}
+    ckpt.write_json_atomic(os.path.join(run_dir, "config.json"), saved)
+    assert train.main(["--resume", run_dir, "--no-progress"]) == 0
+    assert seen[-1] == (CFG.replace(planning=0.0), {}, False)
 
 
 # ---- 6. validation -----------------------------------------------------------------------------
@@ -261,6 +372,8 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(tau=2.0), "tau", "2.0"),
     (dict(critic_lr=-0.001), "critic_lr", "-0.001"),
     (dict(top_k=50), "top_k", "50"),
+    (dict(planning=0.5), "planning", "0.5"),
+    (dict(curriculum=2.0), "curriculum", "2.0"),
 ]
 
 
@@ -313,6 +426,10 @@ def test_bad_sweeps_refused():
     (["--env", "NoSuchMaze"], "NoSuchMaze"),
     (["--sweep", "nope=1,2"], "nope"),
     (["--preset", "no_such_preset"], "no_such_preset"),
+    (["--planning", "maybe"], "'maybe'"),
+    (["--use-graph", "0.5"], "use_graph"),
+    (["--ablations", "--sweep", "planning=0,1"], "planning"),
+    (["--ablations", "--curriculum", "false"], "curriculum"),
 ])
 def test_main_bad_flag_returns_2(tmp_path, monkeypatch, capsys, argv, needle):
     def boom(*a, **k):

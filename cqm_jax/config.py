@@ -53,6 +53,11 @@ class Config:
     target_every: int = 10
     random_episodes: int = 20  # initial random rollouts (per seed, over all its envs)
     her_future_cap: int = 150
+    # how each iteration's agent updates decide the actor step (same updates either way):
+    # "unrolled" scans blocks of actor_every updates, the actor fixed at trace time; "cond" uses
+    # a lax.cond per update. H200, PointNMaze: 0.375 vs 0.552 ms per update
+    # (benchmarks/results/component_speed_h200.md)
+    update_schedule: str = "unrolled"
     # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)
     encoder_features: int = 50
     encoder_filters: int = 32
@@ -263,6 +268,8 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
              "the recent end of the RL buffer)")
     need(cfg.agent in ("auto", "td3", "sac"), "agent", "must be 'td3', 'sac' or 'auto'")
     need(cfg.landmarks in ("codes", "replay"), "landmarks", "must be 'codes' or 'replay'")
+    need(cfg.update_schedule in ("unrolled", "cond"), "update_schedule",
+         "must be 'unrolled' or 'cond'")
     need(len(cfg.hidden) > 0 and all(h > 0 for h in cfg.hidden), "hidden", "needs positive sizes")
     need(len(cfg.vq_hidden) > 0 and all(h > 0 for h in cfg.vq_hidden), "vq_hidden",
          "needs positive sizes")

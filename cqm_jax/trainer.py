@@ -452,7 +452,8 @@ class Trainer:
         m = jax.lax.cond(rebuild, lambda mm: rebuild_fn(mm, k_rb, hp), lambda mm: mm, m)
         n_upd = self.sizes["updates_per_iter"]
         agent, upd = self.baseline.update_steps(m.agent, m.buffer, k_upd, hp, n_upd,
-                                                cfg.batch_size, first_step=it * n_upd)
+                                                cfg.batch_size, first_step=it * n_upd,
+                                                schedule=cfg.update_schedule)
         vq, vq_met = self._vq_updates(m, k_vq, hp)
         m = m.replace(key=key, agent=agent, vq=vq, last_goals=goals, last_is_final=is_final)
         if self.image:

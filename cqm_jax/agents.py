@@ -134,6 +134,15 @@ def _adam_step(params, grads, opt_state, lr):
     return optax.apply_updates(params, updates), opt_state
 
 
+def _stack(a, b):
+    """Two pytrees of one structure as one with a leading axis of 2."""
+    return jax.tree.map(lambda x, y: jnp.stack([x, y]), a, b)
+
+
+def _unstack(t):
+    return jax.tree.map(lambda x: x[0], t), jax.tree.map(lambda x: x[1], t)
+
+
 def _twin_mse(q, target):
     """sum over the two heads of mean_B (Q_i - y)^2; q (2, B), target (B,)."""
     return jnp.sum(jnp.mean(jnp.square(q - target[None]), axis=-1))
@@ -158,6 +167,9 @@ class Agent:
     critic: Any = dataclasses.field(repr=False)
     image_shape: tuple | None = None  # (H, W, C) for image observations, None for vectors
     features: int = 0  # encoder features per critic (image observations)
+    # vectors: run the agent critic's and the graph critic's TD steps (and their target Qs) as
+    # one vmap over the two stacked critics (half the matmul launches; the same updates)
+    fuse_critics: bool = True
 
     @property
     def q_min(self) -> float:
@@ -318,6 +330,33 @@ class Agent:
         q = jnp.min(self._q(critic_params, o, g, a), 0)
         return jnp.mean(jax.lax.stop_gradient(jnp.exp(log_alpha)) * logp - q), logp
 
+    def _fused_targets(self, state: AgentState, o2, g, r, go2, gg, gr, k_critic, k_graph,
+                       hparams):
+        """`critic_target` and `graph_target` (vectors) with the two target twin critics
+        evaluated as one vmap over their stacked parameters (TD3: one target-actor pass over
+        both batches). Same values as the two separate calls."""
+        b = o2.shape[0]
+        if self.kind == "td3":
+            a_both = self.policy_unit(state.target_actor_params, jnp.concatenate([o2, go2]),
+                                      jnp.concatenate([g, gg]))
+            smooth = lambda a, key: jnp.clip(a + jnp.clip(
+                hparams["policy_noise"] * jax.random.normal(key, a.shape),
+                -hparams["noise_clip"], hparams["noise_clip"]), -1.0, 1.0)
+            a_c, a_g = smooth(a_both[:b], k_critic), smooth(a_both[b:], k_graph)
+            bonus = 0.0
+        else:
+            a_c, logp = self.actor.apply(state.actor_params, o2, g).sample_and_log_prob(
+                seed=k_critic)
+            bonus = -jnp.exp(state.log_alpha) * logp
+            a_g = self._smoothed_target_action(state.target_actor_params, go2, gg, k_graph,
+                                               hparams)
+        targets = _stack(state.target_critic_params, state.target_graph_params)
+        q = jax.vmap(lambda p, o_, g_, a_: jnp.min(self._q(p, o_, g_, a_), 0))(
+            targets, jnp.stack([o2, go2]), jnp.stack([g, gg]), jnp.stack([a_c, a_g]))
+        y = jnp.clip(r + self.gamma * (q[0] + bonus), self.q_min, 0.0)
+        gy = jnp.clip(gr + self.gamma * q[1], self.q_min, 0.0)
+        return y, gy
+
     def _critic_step(self, params, opt_state, o, g, a, y, lr):
         """One Adam step of a twin critic on the TD loss sum_i mean_B (Q_i(o, g, a) - y)^2."""
         def loss(p):
@@ -349,12 +388,22 @@ class Agent:
         norm = lambda x: self.normalise_obs(state.norm, x)
         o, g, o2 = norm(batch.obs), norm(batch.goal), norm(batch.next_obs)
 
-        # Critic.
-        y = self.critic_target(state, o2, g, batch.reward, k_critic, hparams)
-        a = self._unit(batch.action)
-
-        critic_params, critic_opt, c_loss, q = self._critic_step(
-            state.critic_params, state.critic_opt_state, o, g, a, y, hparams["critic_lr"])
+        go, gg, go2 = norm(graph_batch.obs), norm(graph_batch.goal), norm(graph_batch.next_obs)
+        a, ga = self._unit(batch.action), self._unit(graph_batch.action)
+        fused = self.fuse_critics and not self.is_image
+        if fused:  # both twin critics' TD steps as one vmap over the stacked pair
+            y, gy = self._fused_targets(state, o2, g, batch.reward, go2, gg, graph_batch.reward,
+                                        k_critic, k_graph, hparams)
+            p2, opt2, loss2, q2 = jax.vmap(self._critic_step, in_axes=(0,) * 6 + (None,))(
+                _stack(state.critic_params, state.graph_params),
+                _stack(state.critic_opt_state, state.graph_opt_state), jnp.stack([o, go]),
+                jnp.stack([g, gg]), jnp.stack([a, ga]), jnp.stack([y, gy]), hparams["critic_lr"])
+            (critic_params, graph_params), (critic_opt, graph_opt) = _unstack(p2), _unstack(opt2)
+            c_loss, g_loss, q, gq = loss2[0], loss2[1], q2[0], q2[1]
+        else:
+            y = self.critic_target(state, o2, g, batch.reward, k_critic, hparams)
+            critic_params, critic_opt, c_loss, q = self._critic_step(
+                state.critic_params, state.critic_opt_state, o, g, a, y, hparams["critic_lr"])
 
         # Actor and temperature, every actor_every steps (on the fresh critic, as TD3 does).
         def actor_step(_):
@@ -385,13 +434,11 @@ class Agent:
             actor_out = actor_step(None) if static_actor else skip_actor(None)
         actor_params, actor_opt, log_alpha, alpha_opt, a_loss, al_loss, entropy = actor_out
 
-        # Graph critic on its own (fully relabelled) batch.
-        go, gg, go2 = norm(graph_batch.obs), norm(graph_batch.goal), norm(graph_batch.next_obs)
-        gy = self.graph_target(state, go2, gg, graph_batch.reward, k_graph, hparams)
-        ga = self._unit(graph_batch.action)
-
-        graph_params, graph_opt, g_loss, gq = self._critic_step(
-            state.graph_params, state.graph_opt_state, go, gg, ga, gy, hparams["critic_lr"])
+        # Graph critic on its own (fully relabelled) batch (done above when fused).
+        if not fused:
+            gy = self.graph_target(state, go2, gg, graph_batch.reward, k_graph, hparams)
+            graph_params, graph_opt, g_loss, gq = self._critic_step(
+                state.graph_params, state.graph_opt_state, go, gg, ga, gy, hparams["critic_lr"])
 
         # Polyak targets on schedule.
         do_target = sched % self.target_every == 0
@@ -479,11 +526,14 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                target_every: int = 10, init_alpha: float = 1.0,
                normalize_obs: bool = True, image_shape: Sequence[int] | None = None,
                encoder_features: int = 50, encoder_filters: int = 32,
-               encoder_strides: Sequence[int] = (2, 2, 2, 1)) -> Agent:
+               encoder_strides: Sequence[int] = (2, 2, 2, 1), fuse_critics: bool = True) -> Agent:
     """Build a TD3 or SAC agent; actor and critics share `hidden` (paper: 3 x 256).
 
     ``image_shape`` (H, W, C): observations are uint8 images of that shape (``obs_size`` must be
     their product); the critics get `PixelEncoder`s (``encoder_*``), see the module docstring.
+    ``fuse_critics`` (vectors only): the agent and graph critics' TD steps run as one vmap over
+    the stacked pair (same updates, half the matmul launches); False runs them one after the
+    other.
 
     Raises ValueError naming the field for an unknown kind or a bad size, bound or interval.
     """
@@ -529,4 +579,4 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                  action_high=high, hidden=hidden, gamma=float(gamma), actor_every=actor_every,
                  target_every=target_every, init_alpha=float(init_alpha),
                  normalize_obs=normalize_obs, actor=actor, critic=critic,
-                 image_shape=image_shape, features=features)
+                 image_shape=image_shape, features=features, fuse_critics=bool(fuse_critics))

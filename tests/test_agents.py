@@ -323,3 +323,36 @@ def test_probe_chain_learns_analytic_q_and_temporal_distance(kind):
     assert np.all(pi[ahead] > 0.1), pi
     d = np.asarray(agent.temporal_distance(state, o, g))
     np.testing.assert_allclose(d[ahead], (gs - ks - 1)[ahead], atol=0.5)
+
+
+@pytest.mark.parametrize("kind", ["td3", "sac"])
+def test_fused_critics_make_the_separate_critics_updates(kind):
+    """fuse_critics (one vmap over the stacked agent and graph critics) gives the updates of the
+    two separate TD steps, over several steps with actor and Polyak steps among them, with fewer
+    matmuls in the program."""
+    hp = {k: jnp.float32(v) for k, v in default_agent_hparams(kind).items()}
+    hp["tau"] = jnp.float32(0.05)
+
+    def batch(key):
+        ks = jax.random.split(key, 5)
+        return Batch(obs=jax.random.normal(ks[0], (32, 6)),
+                     action=jax.random.uniform(ks[1], (32, 2), minval=-1, maxval=1),
+                     next_obs=jax.random.normal(ks[2], (32, 6)), goal=jax.random.normal(ks[3], (32, 6)),
+                     reward=-(jax.random.uniform(ks[4], (32,)) > 0.5).astype(jnp.float32))
+
+    key = jax.random.PRNGKey(1)
+    out, dots = {}, {}
+    for fuse in (False, True):
+        agent = make_agent(kind, 6, 2, [-1, -1], [1, 1], hidden=(16, 16), target_every=3,
+                           fuse_critics=fuse)
+        state = agent.init(jax.random.PRNGKey(0))
+        step = jax.jit(lambda s, i: agent.update(s, batch(jax.random.fold_in(key, i)),
+                                                 batch(jax.random.fold_in(key, 100 + i)),
+                                                 jax.random.fold_in(key, 200 + i), hp))
+        for i in range(7):
+            state, met = step(state, i)
+        out[fuse] = (state, met)
+        dots[fuse] = str(jax.make_jaxpr(lambda s: agent.update(s, batch(key), batch(key), key,
+                                                               hp))(state)).count("dot_general")
+    chex.assert_trees_all_close(out[False], out[True], rtol=2e-5, atol=2e-5)
+    assert dots[True] < dots[False]

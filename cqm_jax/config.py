@@ -58,6 +58,7 @@ class Config:
     # a lax.cond per update. H200, PointNMaze: 0.375 vs 0.552 ms per update
     # (benchmarks/results/component_speed_h200.md)
     update_schedule: str = "unrolled"
+    fuse_critics: bool = True  # state envs: agent and graph critic steps as one vmap (same updates)
     # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)
     encoder_features: int = 50
     encoder_filters: int = 32

@@ -58,7 +58,10 @@ class Config:
     # a lax.cond per update. H200, PointNMaze: 0.375 vs 0.552 ms per update
     # (benchmarks/results/component_speed_h200.md)
     update_schedule: str = "unrolled"
-    fuse_critics: bool = True  # state envs: agent and graph critic steps as one vmap (same updates)
+    # state envs: the agent and graph critics' TD steps as one vmap over the stacked pair (same
+    # updates, a third fewer matmul launches). "auto": on for GPUs, off on CPUs (there the
+    # batched matmuls were slower: 61 vs 48 ms per PointNMaze update on 2 cores); "on" | "off"
+    fuse_critics: str = "auto"
     # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)
     encoder_features: int = 50
     encoder_filters: int = 32
@@ -269,6 +272,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
              "the recent end of the RL buffer)")
     need(cfg.agent in ("auto", "td3", "sac"), "agent", "must be 'td3', 'sac' or 'auto'")
     need(cfg.landmarks in ("codes", "replay"), "landmarks", "must be 'codes' or 'replay'")
+    need(cfg.fuse_critics in ("auto", "on", "off"), "fuse_critics", "must be 'auto', 'on' or 'off'")
     need(cfg.update_schedule in ("unrolled", "cond"), "update_schedule",
          "must be 'unrolled' or 'cond'")
     need(len(cfg.hidden) > 0 and all(h > 0 for h in cfg.hidden), "hidden", "needs positive sizes")

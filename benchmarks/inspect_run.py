@@ -9,7 +9,9 @@ observation, what Eq. 5 sees: the graph nodes, their geodesic TemporalDist^G fro
 node, and the plan from the start to the final goal. Writes ``diag.npz`` (every array, per
 member), ``diag.png`` (one panel per member, the maze with nodes coloured by geodesic, the
 top-k ringed, picks sized by their share, the planned waypoints to the final goal) and prints a
-table. Works for state envs (node x-y is the observation's first two entries).
+table. State envs: a node's x-y is its observation's first two entries; image envs (-Viz):
+the graph is over the landmark images' embeddings and a node's x-y is that of the stored
+landmark's state (the plan's waypoints likewise, then the final goal's state).
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ def inspect_member(trainer, m, hp, key, n_picks: int = 4000):
     from cqm_jax import graph as graph_lib
 
     cfg, env = trainer.cfg, trainer.env
+    if trainer.image:
+        return _inspect_image_member(trainer, m, hp, key, n_picks)
     g = m.graph
     dist_fn = lambda a, b: trainer.agent.temporal_distance(m.agent, a, b)
     obs0 = env.reset(key).obs
@@ -49,6 +53,39 @@ def inspect_member(trainer, m, hp, key, n_picks: int = 4000):
             "plan_xy": env.xy(plan.waypoints), "plan_count": plan.count,
             "plan_reachable": plan.reachable, "plan_length": plan.geodesic_length,
             "d_direct_start_final": d_direct, "alpha": m.alpha, "kl": m.kl,
+            "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final}
+
+
+def _inspect_image_member(trainer, m, hp, key, n_picks: int):
+    """``inspect_member`` for image envs: Eq. 5 and the plan on the embedded landmark graph
+    (as ``Trainer._choose_goals_image`` / ``_plan_image`` do), x-y from the landmarks' states."""
+    import jax
+    import jax.numpy as jnp
+
+    from cqm_jax import curriculum as curr_lib
+    from cqm_jax import graph as graph_lib
+
+    cfg, env, agent = trainer.cfg, trainer.env, trainer.agent
+    g = m.graph
+    ge, dist = trainer._embedded(m)
+    s0 = env.reset(key)  # the final goal's image and state
+    e0 = agent.embed(m.agent, s0.obs)
+    d_start = graph_lib.geodesic_from_start(ge, e0, dist, hp["use_graph"])
+    eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
+    node_states = trainer._node_states(m)
+    pick = jax.vmap(lambda k: curr_lib.sample_curriculum_goal(
+        k, node_states, g.node_mask, d_start, eta, cfg.top_k, hp["reachable_only"])[1])
+    idx = pick(jax.random.split(jax.random.fold_in(key, 1), n_picks))
+    share = jnp.zeros(g.node_mask.shape[0]).at[jnp.maximum(idx, 0)].add(1.0) / n_picks
+    eg = agent.embed(m.agent, s0.goal)
+    plan = graph_lib.plan_path(ge, e0, eg, dist, cfg.max_waypoints, hp["planning"])
+    wp_states = jnp.where((plan.node_idx >= 0)[:, None], node_states[jnp.maximum(plan.node_idx, 0)],
+                          s0.goal_state[None])
+    return {"nodes_xy": env.xy(node_states), "node_mask": g.node_mask, "d_start": d_start,
+            "eta": eta, "pick_share": share, "edge_count": jnp.sum(jnp.isfinite(g.edge_dist), 1),
+            "plan_xy": env.xy(wp_states), "plan_count": plan.count,
+            "plan_reachable": plan.reachable, "plan_length": plan.geodesic_length,
+            "d_direct_start_final": dist(e0, eg), "alpha": m.alpha, "kl": m.kl,
             "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final}
 
 

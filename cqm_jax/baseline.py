@@ -102,20 +102,46 @@ class Baseline:
 
     def rollout(self, agent_state: AgentState, key, hparams: dict, random_actions=False,
                 reset_goals=None, goal_fn: Callable | None = None, goal_carry=None,
-                explore: bool = True, init_state=None) -> Rollout:
-        """Roll out `num_envs` fresh episodes of env.horizon steps in one `lax.scan`.
+                explore: bool | jax.Array = True, init_state=None) -> Rollout:
+        """Roll out E fresh episodes of env.horizon steps in one `lax.scan`.
 
-        random_actions: bool scalar (may be traced): act uniformly in [low, high] instead.
+        E is the batch of ``init_state`` when given, else of ``reset_goals``, else `num_envs`.
+        random_actions: bool scalar (may be traced), or a (E,) bool array for a choice per env:
+        act uniformly in [low, high] instead of with the agent.
         reset_goals: (E, obs_size) goals handed to env.reset, or None for the env's final goals.
         goal_fn(carry, obs (E, obs), task_goal (E, obs), t) -> (carry, goal (E, obs)) picks the
         goal to act on at step t (default: the task goal), starting from `goal_carry`. For image
         envs ``obs`` is the state (what the success test reads), ``task_goal`` the goal image
         and the returned goal an image.
-        explore (static): exploration noise of agent.act.
+        explore: a Python bool (static): exploration noise of agent.act for every env; or a
+        (E,) bool array: per env, the exploring action where True and the deterministic one
+        where False (agent.act is then called both ways and one is selected per env; the CQM
+        trainer runs its training and evaluation episodes as one rollout so).
         init_state: batched env states to start from instead of resetting (the CQM trainer
         resets first, to pick goals from o_0, then hands the states in).
         """
-        env, n = self.env, self.num_envs
+        env = self.env
+        if init_state is not None:
+            n = init_state.obs.shape[0]
+        elif reset_goals is not None:
+            n = reset_goals.shape[0]
+        else:
+            n = self.num_envs
+        per_env_explore = jnp.ndim(explore) > 0
+        if per_env_explore:
+            explore = jnp.asarray(explore, bool)
+            if explore.shape != (n,):
+                raise ValueError(f"explore: a bool or a ({n},) bool array, got shape "
+                                 f"{explore.shape}")
+        random_actions = jnp.asarray(random_actions, bool)
+        if random_actions.ndim == 1:
+            if random_actions.shape != (n,):
+                raise ValueError(f"random_actions: a scalar or a ({n},) array, got shape "
+                                 f"{random_actions.shape}")
+            random_actions = random_actions[:, None]
+        elif random_actions.ndim != 0:
+            raise ValueError(f"random_actions: a scalar or a ({n},) array, got shape "
+                             f"{random_actions.shape}")
         key_reset, key_steps = jax.random.split(key)
         reset_keys = jax.random.split(key_reset, n)
         if init_state is not None:
@@ -137,7 +163,11 @@ class Baseline:
             t, step_key = xs
             k_act, k_rand = jax.random.split(step_key)
             g_carry, goal = goal_fn(g_carry, test_obs(state), state.goal, t)
-            action = self.agent.act(agent_state, state.obs, goal, k_act, hparams, explore)
+            if per_env_explore:
+                act = lambda e: self.agent.act(agent_state, state.obs, goal, k_act, hparams, e)
+                action = jnp.where(explore[:, None], act(True), act(False))
+            else:
+                action = self.agent.act(agent_state, state.obs, goal, k_act, hparams, explore)
             rand = jax.random.uniform(k_rand, action.shape, minval=low, maxval=high)
             action = jnp.where(random_actions, rand, action)
             next_state = jax.vmap(env.step)(state, action)

@@ -220,19 +220,28 @@ def _rows_of(metrics: dict, labels: list[str]) -> list[dict]:
 
 
 def steps_to_success(rows: list[dict], n_members: int, level: float = 0.9) -> dict:
-    """First env step at which each member's ``success_any`` reached ``level``, and the first
-    at which the member mean did (None where never), from the metric rows of a whole run."""
+    """The env steps of training after which each member's ``success_any`` reached ``level``,
+    and after which the member mean did (None where never), from the metric rows of a whole run
+    (one row per iteration, from the first).
+
+    A row's evaluation ran at the start of its iteration (``Trainer.iteration``), so it measures
+    the agent trained on the env steps of the rows before it: the count reported is the
+    previous row's ``env_steps`` (0 for the first row), not the row's own, which is one
+    iteration more (runs before 2026-12-13, which evaluated after the iteration's updates,
+    reported the row's own ``env_steps``; both give the same count for the same agent).
+    """
     per = [None] * n_members
     mean = None
+    trained_on = 0  # env steps collected before the row's iteration
     for r in rows:
         vals = r.get("success_any")
-        if vals is None:
-            continue
-        for i, v in enumerate(vals):
-            if per[i] is None and v >= level:
-                per[i] = int(r["env_steps"])
-        if mean is None and sum(vals) / len(vals) >= level:
-            mean = int(r["env_steps"])
+        if vals is not None:
+            for i, v in enumerate(vals):
+                if per[i] is None and v >= level:
+                    per[i] = trained_on
+            if mean is None and sum(vals) / len(vals) >= level:
+                mean = trained_on
+        trained_on = int(r["env_steps"])
     return {f"env_steps_to_success_{level}": per, f"env_steps_to_mean_success_{level}": mean}
 
 

@@ -6,13 +6,24 @@ One CQM iteration (paper Algorithm 1, SPEC section 2) for the E parallel envs of
      final goal; x-y noise on curriculum goals (``goal_noise``);
   2. plan waypoints on the graph from phi(o_0) to the goal (``graph.plan_path``);
   3. roll out H steps following waypoints (``waypoints.advance_waypoint``), acting with
-     exploration; the first ``random_episodes`` episodes act at random;
-  4. store episodes in the RL buffer and the (smaller, recent) VQ buffer; count visited codes;
+     exploration; the first ``random_episodes`` episodes act at random. In the same rollout
+     (one ``lax.scan`` over 2 E envs, training envs first) run E evaluation episodes on the
+     final goal(s) with the deterministic policy and planning, which give the success metrics
+     (not stored, not counted as env steps);
+  4. store the training episodes in the RL buffer and the (smaller, recent) VQ buffer; count
+     visited codes;
   5. every M iterations: refit alpha (Eq. 6, KDE KL), resample dead codes, rebuild the graph
      (Alg. 2 + edges + Floyd-Warshall), reset the visit counts;
-  6. gradient steps: agent critic/actor + graph critic (``Baseline.update_steps``) and VQ-VAE;
-  7. an evaluation rollout on the final goal(s) with the deterministic policy and planning,
-     which gives the success metrics (not stored, not counted as env steps).
+  6. gradient steps: agent critic/actor + graph critic (``Baseline.update_steps``) and VQ-VAE.
+
+Because the evaluation episodes share step 3's rollout, they measure the agent and graph as
+they are at the start of the iteration, i.e. after the previous iteration's steps 5-6: the
+success metrics of iteration t are those of the agent trained for t - 1 iterations (the first
+iteration's, of the untrained agent). Runs before 2026-12-13 (the README's PointNMaze results
+among them) evaluated in a separate rollout after step 6, so they reported the same measurement
+one iteration earlier. A rollout step is latency-bound on a GPU (2.8 ms for 32 PointNMaze envs
+on an H200, ``benchmarks/results/component_speed_h200.md``), so one rollout of 2 E envs should
+cost about as much as one of E, halving the rollout time (not yet measured on a GPU).
 
 The loop grows from the plain HER baseline (``cqm_jax.baseline``): its rollout and update
 steps are reused, and ``curriculum=0`` is exactly that baseline's final-goal training.
@@ -213,12 +224,17 @@ class Trainer:
         return jax.vmap(lambda o, g: graph_lib.plan_path(
             m.graph, o, g, dist_fn, cfg.max_waypoints, hp["planning"]))(obs0, goals)
 
-    def _reset(self, key):
-        return jax.vmap(self.env.reset)(jax.random.split(key, self.cfg.num_envs))
+    def _reset(self, key, n: int | None = None):
+        """``n`` (default ``num_envs``) reset envs with final goals drawn by the env."""
+        return jax.vmap(self.env.reset)(jax.random.split(key, n or self.cfg.num_envs))
 
     def _rollout(self, m: MemberState, key, hp, state0, random_phase, explore):
-        """Steps 2-3: plan from each env's o_0 to its goal (``state0.goal``), follow waypoints."""
-        env, n = self.env, self.cfg.num_envs
+        """Steps 2-3: plan from each env's o_0 to its goal (``state0.goal``), follow waypoints.
+
+        Any batch of envs (the iteration hands in training and evaluation envs together);
+        ``random_phase`` and ``explore`` as ``Baseline.rollout``'s ``random_actions`` and
+        ``explore`` (one for all envs, or one per env)."""
+        env, n = self.env, state0.obs.shape[0]
         if self.image:
             plan, wp_states = self._plan_image(m, hp, state0.obs, state0.goal,
                                                state0.goal_state)
@@ -433,8 +449,21 @@ class Trainer:
     # ------------------------------------------------------------------ one iteration
     def iteration(self, m: MemberState, hp: dict, it: jax.Array, rebuild: jax.Array):
         """One CQM iteration of one member. ``it`` (shared counter) and ``rebuild`` must not be
-        vmapped so that the rebuild is a real branch."""
+        vmapped so that the rebuild is a real branch.
+
+        The training episodes (curriculum goals, exploration; random actions in the random
+        phase) and the evaluation episodes (final goals, deterministic policy) run as ONE
+        rollout over 2 E envs, training envs first (a rollout step is latency-bound on a GPU, so
+        this should about halve the rollout time). Hence the evaluation sees the
+        agent and graph as they are at the START of the iteration (after the previous
+        iteration's updates and rebuild), not after this iteration's: the eval metrics
+        (``success``, ``success_any``, ``final_distance``) of iteration t measure what an
+        evaluation after iteration t - 1 measured before, and those of the first iteration the
+        untrained agent. Training-episode metrics (``train_*``) are unaffected; ``alpha``,
+        ``kl``, the graph sizes and the losses are, as before, those after this iteration.
+        """
         cfg, env = self.cfg, self.env
+        n = cfg.num_envs
         key, k_goal, k_roll, k_rb, k_upd, k_vq, k_eval, k_reset = jax.random.split(m.key, 8)
         random_phase = it < self.sizes["random_iters"]
         state0 = self._reset(k_reset)  # final goals drawn by the env
@@ -446,7 +475,14 @@ class Trainer:
             goals, is_final = self._choose_goals(m, k_goal, hp, state0.obs, state0.goal,
                                                  random_phase)
             start = state0.replace(goal=goals)
-        ro, plan = self._rollout(m, k_roll, hp, start, random_phase, explore=True)
+        # training envs [0, n) then evaluation envs [n, 2n) (final goals, no exploration, no
+        # random actions), in one rollout with the agent and graph of the start of the iteration
+        both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), start, self._reset(k_eval))
+        explore = jnp.arange(2 * n) < n
+        random_actions = explore & random_phase
+        ro_both, plan_both = self._rollout(m, k_roll, hp, both, random_actions, explore)
+        ro, ev = (jax.tree.map(lambda x: x[:n], ro_both), jax.tree.map(lambda x: x[n:], ro_both))
+        plan = jax.tree.map(lambda x: x[:n], plan_both)
         m = self._store(m, ro)
         rebuild_fn = self._rebuild_image if self.image else self._rebuild
         m = jax.lax.cond(rebuild, lambda mm: rebuild_fn(mm, k_rb, hp), lambda mm: mm, m)
@@ -458,9 +494,6 @@ class Trainer:
         m = m.replace(key=key, agent=agent, vq=vq, last_goals=goals, last_is_final=is_final)
         if self.image:
             m = m.replace(images=m.images.replace(last_goal_images=goal_img))
-        k_eval_reset, k_eval_roll = jax.random.split(k_eval)
-        ev, _ = self._rollout(m, k_eval_roll, hp, self._reset(k_eval_reset), jnp.asarray(False),
-                              explore=False)
 
         xy = env.xy
         to_final = jnp.min(jnp.linalg.norm(xy(goals)[:, None] - xy(jnp.asarray(env.final_goals))[None],

@@ -155,6 +155,42 @@ def test_random_phase_actions_are_uniform_not_the_policy():
     assert spread.std(0).min() > 0.4 and np.abs(spread).max() <= 1.0
 
 
+def test_per_env_explore_and_random_masks_select_per_env():
+    """explore / random_actions as (batch,) masks (the CQM trainer's training + evaluation envs
+    in one rollout): each env acts as in the rollout with that scalar setting (same keys), and
+    the batch is that of init_state (2 E here, not num_envs)."""
+    bl = toy_baseline()
+    state = jax.jit(bl.init)(jax.random.PRNGKey(0))
+    hp = default_baseline_hparams("td3")
+    init = jax.vmap(bl.env.reset)(jax.random.split(jax.random.PRNGKey(2), 2 * E))
+    roll = jax.jit(lambda r, e: bl.rollout(state.agent, jax.random.PRNGKey(1), hp,
+                                           random_actions=r, explore=e, init_state=init))
+    explore = np.array([True, False, False, True, True, False, True, False])
+    rand = np.array([False, False, False, False, True, True, False, False])
+    mixed = roll(jnp.asarray(rand), jnp.asarray(explore))
+    det = jax.jit(lambda: bl.rollout(state.agent, jax.random.PRNGKey(1), hp, explore=False,
+                                     init_state=init))()
+    expl = jax.jit(lambda: bl.rollout(state.agent, jax.random.PRNGKey(1), hp, explore=True,
+                                      init_state=init))()
+    uniform = jax.jit(lambda: bl.rollout(state.agent, jax.random.PRNGKey(1), hp,
+                                         random_actions=True, explore=False, init_state=init))()
+    assert mixed.actions.shape == (2 * E, ToyPointEnv.horizon, 2)
+    a = np.asarray(mixed.actions)
+    plain, noisy = ~explore & ~rand, explore & ~rand
+    np.testing.assert_array_equal(a[plain], np.asarray(det.actions)[plain])
+    np.testing.assert_array_equal(a[noisy], np.asarray(expl.actions)[noisy])
+    np.testing.assert_array_equal(a[rand], np.asarray(uniform.actions)[rand])
+    # exploration and random actions are not the deterministic policy at the states visited
+    greedy = np.asarray(bl.agent.act(state.agent, mixed.obs[:, :-1], mixed.goals, None, hp,
+                                     False))
+    np.testing.assert_allclose(a[plain], greedy[plain], atol=1e-6)
+    for mask in (noisy, rand):
+        assert np.abs(a[mask] - greedy[mask]).min(axis=-1).mean() > 0.05
+    with pytest.raises(ValueError, match="explore"):
+        bl.rollout(state.agent, jax.random.PRNGKey(1), hp, explore=jnp.ones(E, bool),
+                   init_state=init)
+
+
 def test_seeds_under_vmap_run_independently():
     bl = toy_baseline()
     hp = default_baseline_hparams("td3")

@@ -522,12 +522,14 @@ def test_main_resume_of_broken_run_returns_2(run_copy, capsys):
 
 
 def test_steps_to_success_reads_first_crossings():
+    """A row's evaluation measures the agent at the start of its iteration, trained on the
+    previous row's env steps (0 for the first row): that is the count reported."""
     rows = [{"env_steps": 100, "success_any": [0.0, 0.95]},
             {"env_steps": 200, "success_any": [0.5, 0.2]},
             {"env_steps": 300, "success_any": [0.9, 1.0]},
             {"env_steps": 400, "success_any": [0.1, 1.0]}]
     out = train.steps_to_success(rows, 2)
-    assert out["env_steps_to_success_0.9"] == [300, 100]
-    assert out["env_steps_to_mean_success_0.9"] == 300
+    assert out["env_steps_to_success_0.9"] == [200, 0]
+    assert out["env_steps_to_mean_success_0.9"] == 200
     none = train.steps_to_success(rows[1:2], 2)
     assert none == {"env_steps_to_success_0.9": [None, None], "env_steps_to_mean_success_0.9": None}

@@ -374,6 +374,8 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(top_k=50), "top_k", "50"),
     (dict(planning=0.5), "planning", "0.5"),
     (dict(curriculum=2.0), "curriculum", "2.0"),
+    (dict(update_schedule="fast"), "update_schedule", "fast"),
+    (dict(fuse_critics="yes"), "fuse_critics", "yes"),
 ]
 
 

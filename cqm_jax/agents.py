@@ -526,14 +526,16 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                target_every: int = 10, init_alpha: float = 1.0,
                normalize_obs: bool = True, image_shape: Sequence[int] | None = None,
                encoder_features: int = 50, encoder_filters: int = 32,
-               encoder_strides: Sequence[int] = (2, 2, 2, 1), fuse_critics: bool = True) -> Agent:
+               encoder_strides: Sequence[int] = (2, 2, 2, 1),
+               fuse_critics: bool | None = None) -> Agent:
     """Build a TD3 or SAC agent; actor and critics share `hidden` (paper: 3 x 256).
 
     ``image_shape`` (H, W, C): observations are uint8 images of that shape (``obs_size`` must be
     their product); the critics get `PixelEncoder`s (``encoder_*``), see the module docstring.
     ``fuse_critics`` (vectors only): the agent and graph critics' TD steps run as one vmap over
-    the stacked pair (same updates, half the matmul launches); False runs them one after the
-    other.
+    the stacked pair (same updates, a third fewer matmuls); False runs them one after the
+    other; None (default) fuses unless the default JAX backend is the CPU (there the batched
+    matmuls were slower).
 
     Raises ValueError naming the field for an unknown kind or a bad size, bound or interval.
     """
@@ -579,4 +581,6 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                  action_high=high, hidden=hidden, gamma=float(gamma), actor_every=actor_every,
                  target_every=target_every, init_alpha=float(init_alpha),
                  normalize_obs=normalize_obs, actor=actor, critic=critic,
-                 image_shape=image_shape, features=features, fuse_critics=bool(fuse_critics))
+                 image_shape=image_shape, features=features,
+                 fuse_critics=(jax.default_backend() != "cpu") if fuse_critics is None
+                 else bool(fuse_critics))

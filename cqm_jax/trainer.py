@@ -548,8 +548,7 @@ def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:
                        image_shape=shape, encoder_features=cfg.encoder_features,
                        encoder_filters=cfg.encoder_filters,
                        encoder_strides=tuple(cfg.encoder_strides),
-                       fuse_critics=(cfg.fuse_critics == "on" or (cfg.fuse_critics == "auto"
-                                                                  and jax.default_backend() != "cpu")))
+                       fuse_critics={"on": True, "off": False}.get(cfg.fuse_critics))
     if image:
         buffer = make_image_buffer(cfg.buffer_size, env.horizon, shape, env.state_size,
                                    env.action_size)

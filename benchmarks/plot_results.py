@@ -5,8 +5,10 @@
 
 Each run directory is one panel row: success (any step, evaluation on the final goal),
 distance from curriculum goal to final goal, and alpha against env steps, one line per member
-and the member mean in black. Also prints a table of the final values and the first env step at
-which each member's success reached 0.9.
+and the member mean in black. Also prints a table of the final values and the env steps of
+training after which each member's success reached 0.9 (runs whose ``config.json`` says
+``eval_at: iteration_start`` evaluated before their row's env steps, so a row measures the agent
+trained on the previous row's steps; older runs evaluated after them).
 """
 
 from __future__ import annotations
@@ -33,9 +35,13 @@ def load(run_dir: str):
     return cfg, rows
 
 
-def first_reaching(steps, values, level=0.9):
+def first_reaching(steps, values, level=0.9, eval_at_start=False):
     idx = np.nonzero(values >= level)[0]
-    return int(steps[idx[0]]) if idx.size else None
+    if not idx.size:
+        return None
+    if eval_at_start:
+        return int(steps[idx[0] - 1]) if idx[0] > 0 else 0
+    return int(steps[idx[0]])
 
 
 def main():
@@ -62,9 +68,10 @@ def main():
             ax.grid(alpha=0.3)
         axes[r, 0].legend(fontsize=6)
         succ = np.array([row["success_any"] for row in rows], dtype=float)
+        at_start = cfg.get("eval_at") == "iteration_start"
         for i, lab in enumerate(labels):
             print(f"| {os.path.basename(run_dir.rstrip('/'))} | {lab} | {succ[-1, i]:.2f} | "
-                  f"{first_reaching(steps, succ[:, i])} |")
+                  f"{first_reaching(steps, succ[:, i], eval_at_start=at_start)} |")
     fig.tight_layout()
     out = args.out or os.path.join(args.runs[0], "curves_redrawn.png")
     fig.savefig(out, dpi=110)

@@ -309,7 +309,10 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
         open(metrics_path, "w").close()
         ckpt.write_json_atomic(os.path.join(run_dir, "config.json"),
                                {"config": dataclasses.asdict(cfg), "sweeps": sweeps,
-                                "ablations": ablations, "members": labels})
+                                "ablations": ablations, "members": labels,
+                                # a row's evaluation ran before its iteration's env steps (older
+                                # runs lack this key: they evaluated after the updates)
+                                "eval_at": "iteration_start"})
     compiled = chunk_fn.lower(state, hp).compile()
     compile_s = time.perf_counter() - t0
     print(f"[cqm] {cfg.env}: {len(labels)} member(s), {sizes['n_chunks']} chunks of "

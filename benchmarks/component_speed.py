@@ -14,11 +14,14 @@ Pieces, each jitted and vmapped over members, timed after a warm-up (median of `
 - ``agent_unrolled``: the same as blocks of ``actor_every`` updates, the first with the actor
   (fixed at trace time: no cond, no wasted actor step; the Polyak step a select);
 - ``vq``: ``--steps`` VQ-VAE updates on recent observations;
-- ``rollout``: one episode of every env of a member (policy, MJX step, waypoints);
+- ``rollout``: one episode of a member's E training and E evaluation envs in one scan, as the
+  trainer runs them (policy, MJX step, waypoints);
 - ``rebuild``: alpha (KDE), dead-code resampling and the graph rebuild.
 
-From these, per member: the time of one iteration = updates_per_iter agent updates +
-vq_updates_per_iter VQ updates + 2 rollouts (training and evaluation) + rebuild / graph_every.
+From these, per member: the time of one iteration = updates_per_iter agent updates (the
+configured ``update_schedule``'s piece) + vq_updates_per_iter VQ updates + 1 rollout (training
+and evaluation envs together) + rebuild / graph_every. (Before 2026-12-13 the rollout piece ran
+the E training envs alone and the estimate counted 2 rollouts.)
 Run it under different ``XLA_FLAGS`` (e.g. command buffers for while loops and conditionals)
 in separate processes to compare them.
 """
@@ -109,10 +112,12 @@ def main():
                 return jax.lax.scan(step, m.vq, jax.random.split(k, n_steps))
             return jax.vmap(one)(ms, hps, ks)
 
-        def rollout(ms, hps, ks):
+        def rollout(ms, hps, ks):  # as Trainer.iteration: E training + E evaluation envs
             def one(m, h, k):
-                s0 = tr._reset(k)
-                ro, _ = tr._rollout(m, k, h, s0, jnp.asarray(False), explore=True)
+                e = cfg.num_envs
+                s0 = tr._reset(k, 2 * e)
+                explore = jnp.arange(2 * e) < e
+                ro, _ = tr._rollout(m, k, h, s0, jnp.zeros((2 * e,), bool), explore=explore)
                 return ro.obs
             return jax.vmap(one)(ms, hps, ks)
 
@@ -145,9 +150,11 @@ def main():
             print(f"members {n:3d} {p:13s} {1e3 * per:9.3f} ms"
                   + (" per step" if per is not dt else ""), flush=True)
         s = tr.sizes
-        if all(k + "_ms" in row for k in ("agent_cond", "vq", "rollout", "rebuild")):
-            est = (s["updates_per_iter"] * row["agent_cond_ms"] + s["vq_updates_per_iter"] * row["vq_ms"]
-                   + 2 * row["rollout_ms"] + row["rebuild_ms"] / cfg.graph_every)
+        agent_piece = "agent_" + cfg.update_schedule
+        if all(k + "_ms" in row for k in (agent_piece, "vq", "rollout", "rebuild")):
+            est = (s["updates_per_iter"] * row[agent_piece + "_ms"]
+                   + s["vq_updates_per_iter"] * row["vq_ms"] + row["rollout_ms"]
+                   + row["rebuild_ms"] / cfg.graph_every)
             row["iteration_estimate_ms"] = est
             row["env_steps_per_s_member_estimate"] = s["steps_per_iter"] / (est / 1e3)
             print(f"members {n:3d} iteration estimate {est:9.1f} ms -> "

@@ -16,7 +16,7 @@ quiet() { grep -v "import warp\|import mujoco_warp"; }
 for f in on off; do
   name=$([ $f = on ] && echo fused || echo unfused)
   timeout 150 python3 benchmarks/component_speed.py --preset "$preset" --members 1,4 --repeats 3 \
-    --pieces agent_cond,agent_unrolled,vq,rollout --set fuse_critics=$f --label $name \
+    --pieces agent_cond,agent_unrolled,vq,rollout,rebuild --set fuse_critics=$f --label $name \
     --out "$out/comp_$name.json" 2>&1 | quiet
 done
 timeout 200 python3 benchmarks/trainer_speed.py --preset "$preset" --seeds 1,4 --chunks 1 \

@@ -196,7 +196,7 @@ def _start_edges(graph: GraphState, start_obs, dist_fn, extra=None):
     return ds, jnp.where(edge, ds, jnp.inf), smin
 
 
-def _switch_on(flag) -> jax.Array:
+def switch_on(flag) -> jax.Array:
     """A 0/1 switch (Python bool, number or traced scalar) as a () bool: on when > 0.5."""
     return jnp.asarray(flag, jnp.float32) > 0.5
 
@@ -212,7 +212,7 @@ def geodesic_from_start(graph: GraphState, start_obs: jax.Array, dist_fn: Callab
     """
     ds, ds_edge, _ = _start_edges(graph, start_obs, dist_fn)
     geodesic = jnp.min(ds_edge[:, None] + graph.geodesic, axis=0)
-    return jnp.where(_switch_on(use_graph), geodesic, ds)
+    return jnp.where(switch_on(use_graph), geodesic, ds)
 
 
 def plan_path(graph: GraphState, start_obs: jax.Array, goal_obs: jax.Array, dist_fn: Callable,
@@ -256,7 +256,7 @@ def plan_path(graph: GraphState, start_obs: jax.Array, goal_obs: jax.Array, dist
     j_fb = jnp.argmin(fb_dist).astype(jnp.int32)
     any_node = jnp.isfinite(fb_dist[j_fb])
     j_end = jnp.where(reachable, j_via, j_fb)
-    through = jnp.where(reachable, ~use_direct, any_node) & _switch_on(planning)
+    through = jnp.where(reachable, ~use_direct, any_node) & switch_on(planning)
     length = jnp.where(reachable, jnp.minimum(direct, via_cost[j_via]),
                        jnp.where(any_node, reach_cost[j_fb] + dg[j_fb], dsg))
 

@@ -132,11 +132,6 @@ def hparams_from_config(cfg: Config) -> dict:
     return hp
 
 
-def _on(hp: dict, name: str) -> jax.Array:
-    """A traced 0/1 ablation switch of ``hp`` as a () bool (on when > 0.5)."""
-    return jnp.asarray(hp[name], jnp.float32) > 0.5
-
-
 @dataclasses.dataclass(frozen=True, eq=False)
 class Trainer:
     """Static pieces bound by :func:`make_train`; ``init`` and ``train_chunk`` are pure."""
@@ -215,7 +210,7 @@ class Trainer:
         noise = jax.random.uniform(k_noise, (n, 2), minval=-1.0, maxval=1.0) * hp["goal_noise"]
         goal_c = env.goal_noise_xy(goal_c, noise)
         use_final = ((jax.random.uniform(k_mix, (n,)) < m.alpha) | (idx < 0) | random_phase
-                     | ~_on(hp, "curriculum"))
+                     | ~graph_lib.switch_on(hp["curriculum"]))
         return jnp.where(use_final[:, None], final_goal, goal_c), use_final
 
     def _plan(self, m: MemberState, hp, obs0, goals):
@@ -288,7 +283,7 @@ class Trainer:
         state_c, idx = jax.vmap(pick)(jax.random.split(k_pick, n), d_start)
         img_c = g.nodes[jnp.maximum(idx, 0)]
         use_final = ((jax.random.uniform(k_mix, (n,)) < m.alpha) | (idx < 0) | random_phase
-                     | ~_on(hp, "curriculum"))
+                     | ~graph_lib.switch_on(hp["curriculum"]))
         img = jnp.where(use_final[:, None, None, None], final_img, img_c)
         return img, jnp.where(use_final[:, None], final_state, state_c), use_final
 
@@ -343,7 +338,7 @@ class Trainer:
     def _alpha(self, kl, hp):
         """Eq. 6's mixture weight, or 0 for the "without goal convergence" ablation
         (``hp["goal_convergence"]`` 0)."""
-        return jnp.where(_on(hp, "goal_convergence"),
+        return jnp.where(graph_lib.switch_on(hp["goal_convergence"]),
                          curr_lib.mixture_alpha(kl, hp["beta"], hp["kappa"]), 0.0)
 
     def _rebuild_image(self, m: MemberState, key, hp) -> MemberState:

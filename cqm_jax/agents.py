@@ -238,8 +238,11 @@ class Agent:
     def _smoothed_target_action(self, actor_params, o, g, key, hparams):
         """TD3 target-policy smoothing, or SAC's deterministic target action (graph critic)."""
         a = self.policy_unit(actor_params, o, g)
-        if self.kind == "sac":
-            return a
+        return a if self.kind == "sac" else self._smooth(a, key, hparams)
+
+    @staticmethod
+    def _smooth(a, key, hparams):
+        """TD3's clipped Gaussian noise N(0, policy_noise^2) on unit actions a."""
         noise = hparams["policy_noise"] * jax.random.normal(key, a.shape)
         noise = jnp.clip(noise, -hparams["noise_clip"], hparams["noise_clip"])
         return jnp.clip(a + noise, -1.0, 1.0)
@@ -339,10 +342,8 @@ class Agent:
         if self.kind == "td3":
             a_both = self.policy_unit(state.target_actor_params, jnp.concatenate([o2, go2]),
                                       jnp.concatenate([g, gg]))
-            smooth = lambda a, key: jnp.clip(a + jnp.clip(
-                hparams["policy_noise"] * jax.random.normal(key, a.shape),
-                -hparams["noise_clip"], hparams["noise_clip"]), -1.0, 1.0)
-            a_c, a_g = smooth(a_both[:b], k_critic), smooth(a_both[b:], k_graph)
+            a_c = self._smooth(a_both[:b], k_critic, hparams)
+            a_g = self._smooth(a_both[b:], k_graph, hparams)
             bonus = 0.0
         else:
             a_c, logp = self.actor.apply(state.actor_params, o2, g).sample_and_log_prob(

@@ -134,14 +134,11 @@ class Baseline:
                 raise ValueError(f"explore: a bool or a ({n},) bool array, got shape "
                                  f"{explore.shape}")
         random_actions = jnp.asarray(random_actions, bool)
-        if random_actions.ndim == 1:
-            if random_actions.shape != (n,):
-                raise ValueError(f"random_actions: a scalar or a ({n},) array, got shape "
-                                 f"{random_actions.shape}")
-            random_actions = random_actions[:, None]
-        elif random_actions.ndim != 0:
+        if random_actions.shape not in ((), (n,)):
             raise ValueError(f"random_actions: a scalar or a ({n},) array, got shape "
                              f"{random_actions.shape}")
+        if random_actions.ndim == 1:
+            random_actions = random_actions[:, None]
         key_reset, key_steps = jax.random.split(key)
         reset_keys = jax.random.split(key_reset, n)
         if init_state is not None:

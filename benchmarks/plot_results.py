@@ -16,12 +16,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from cqm_jax.train import steps_to_success  # noqa: E402
 
 PANELS = [("success_any", "success (final goal)"),
           ("curriculum_goal_distance", "curriculum goal to final goal"), ("alpha", "alpha")]
@@ -33,15 +37,6 @@ def load(run_dir: str):
     with open(os.path.join(run_dir, "metrics.jsonl")) as f:
         rows = [json.loads(line) for line in f if line.strip()]
     return cfg, rows
-
-
-def first_reaching(steps, values, level=0.9, eval_at_start=False):
-    idx = np.nonzero(values >= level)[0]
-    if not idx.size:
-        return None
-    if eval_at_start:
-        return int(steps[idx[0] - 1]) if idx[0] > 0 else 0
-    return int(steps[idx[0]])
 
 
 def main():
@@ -68,10 +63,11 @@ def main():
             ax.grid(alpha=0.3)
         axes[r, 0].legend(fontsize=6)
         succ = np.array([row["success_any"] for row in rows], dtype=float)
-        at_start = cfg.get("eval_at") == "iteration_start"
+        to_09 = steps_to_success(rows, len(labels), 0.9,
+                                 eval_at_start=cfg.get("eval_at") == "iteration_start")
         for i, lab in enumerate(labels):
             print(f"| {os.path.basename(run_dir.rstrip('/'))} | {lab} | {succ[-1, i]:.2f} | "
-                  f"{first_reaching(steps, succ[:, i], eval_at_start=at_start)} |")
+                  f"{to_09['env_steps_to_success_0.9'][i]} |")
     fig.tight_layout()
     out = args.out or os.path.join(args.runs[0], "curves_redrawn.png")
     fig.savefig(out, dpi=110)

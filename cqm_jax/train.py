@@ -221,7 +221,8 @@ def _rows_of(metrics: dict, labels: list[str]) -> list[dict]:
     return rows
 
 
-def steps_to_success(rows: list[dict], n_members: int, level: float = 0.9) -> dict:
+def steps_to_success(rows: list[dict], n_members: int, level: float = 0.9,
+                     eval_at_start: bool = True) -> dict:
     """The env steps of training after which each member's ``success_any`` reached ``level``,
     and after which the member mean did (None where never), from the metric rows of a whole run
     (one row per iteration, from the first).
@@ -229,8 +230,9 @@ def steps_to_success(rows: list[dict], n_members: int, level: float = 0.9) -> di
     A row's evaluation ran at the start of its iteration (``Trainer.iteration``), so it measures
     the agent trained on the env steps of the rows before it: the count reported is the
     previous row's ``env_steps`` (0 for the first row), not the row's own, which is one
-    iteration more (runs before 2026-12-13, which evaluated after the iteration's updates,
-    reported the row's own ``env_steps``; both give the same count for the same agent).
+    iteration more. ``eval_at_start=False`` is for runs before 2026-12-13 (their
+    ``config.json`` has no ``eval_at``), which evaluated after the iteration's updates: there
+    the row's own ``env_steps`` is the count. Both give the same count for the same agent.
     """
     per = [None] * n_members
     mean = None
@@ -240,9 +242,9 @@ def steps_to_success(rows: list[dict], n_members: int, level: float = 0.9) -> di
         if vals is not None:
             for i, v in enumerate(vals):
                 if per[i] is None and v >= level:
-                    per[i] = trained_on
+                    per[i] = trained_on if eval_at_start else int(r["env_steps"])
             if mean is None and sum(vals) / len(vals) >= level:
-                mean = trained_on
+                mean = trained_on if eval_at_start else int(r["env_steps"])
         trained_on = int(r["env_steps"])
     return {f"env_steps_to_success_{level}": per, f"env_steps_to_mean_success_{level}": mean}
 

@@ -535,3 +535,6 @@ def test_steps_to_success_reads_first_crossings():
     assert out["env_steps_to_mean_success_0.9"] == 200
     none = train.steps_to_success(rows[1:2], 2)
     assert none == {"env_steps_to_success_0.9": [None, None], "env_steps_to_mean_success_0.9": None}
+    # runs that evaluated after the iteration's updates count the row's own env steps
+    old = train.steps_to_success(rows, 2, eval_at_start=False)
+    assert old == {"env_steps_to_success_0.9": [300, 100], "env_steps_to_mean_success_0.9": 300}

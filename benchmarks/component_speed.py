@@ -65,19 +65,15 @@ def main():
     import jax
     import jax.numpy as jnp
 
-    from cqm_jax import config, train
-    from cqm_jax.trainer import make_train
+    from benchmarks.trainer_speed import trainers_by_members
+    from cqm_jax import config
 
     overrides = dict(kv.split("=", 1) for kv in args.set)
     base = config.from_dict(overrides, config.load_preset(args.preset))
-    env = train.make_env(base)
     pieces = args.pieces.split(",")
     n_steps = args.steps
     rows = []
-    for n in [int(s) for s in args.members.split(",")]:
-        cfg = base.replace(seeds=n)
-        tr = make_train(cfg, env)
-        _, hp = train.members_of(cfg, {})
+    for n, cfg, tr, hp in trainers_by_members(base, [int(s) for s in args.members.split(",")]):
         key = jax.random.key(0)
         state = jax.jit(tr.init)(key)
 

@@ -20,6 +20,18 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from benchmarks.results_io import save_results  # noqa: E402
 
 
+def trainers_by_members(base, counts):
+    """(n, config, Trainer, stacked hparams) for each member count n of config ``base``, all
+    on one env (component_speed.py uses it too)."""
+    from cqm_jax import train
+    from cqm_jax.trainer import make_train
+
+    env = train.make_env(base)
+    for n in counts:
+        cfg = base.replace(seeds=n)
+        yield n, cfg, make_train(cfg, env), train.members_of(cfg, {})[1]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--preset", default="PointNMaze")
@@ -32,18 +44,13 @@ def main():
 
     import jax
 
-    from cqm_jax import config, sharding, train
-    from cqm_jax.trainer import make_train
+    from cqm_jax import config, sharding
 
     overrides = dict(kv.split("=", 1) for kv in args.set)
     base = config.from_dict({**overrides, "iters_per_chunk": args.iters_per_chunk},
                             config.load_preset(args.preset))
-    env = train.make_env(base)
     rows = []
-    for n in [int(s) for s in args.seeds.split(",")]:
-        cfg = base.replace(seeds=n)
-        tr = make_train(cfg, env)
-        labels, hp = train.members_of(cfg, {})
+    for n, cfg, tr, hp in trainers_by_members(base, [int(s) for s in args.seeds.split(",")]):
         key = jax.random.key(0)
         init_fn, chunk_fn, hp, _, _ = sharding.shard_train(tr, key, hp)
         state = init_fn(key)
@@ -74,7 +81,7 @@ def main():
         print(f"| {r['members']} | {r['env_steps_per_s_total']:,.0f} | {r['updates_per_s_member']:,.0f} "
               f"| {r['updates_per_s_total']:,.0f} | {r['cost_vs_first']:.2f} | {r['compile_s']:.0f} |")
     save_results(args.out, rows, preset=args.preset, overrides=overrides,
-                 sizes=dict(make_train(base, env).sizes), complete=True)
+                 sizes=dict(tr.sizes), complete=True)  # sizes do not depend on members
 
 if __name__ == "__main__":
     main()

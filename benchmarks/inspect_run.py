@@ -27,38 +27,10 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 
 def inspect_member(trainer, m, hp, key, n_picks: int = 4000):
-    import jax
-    import jax.numpy as jnp
-
-    from cqm_jax import curriculum as curr_lib
-    from cqm_jax import graph as graph_lib
-
-    cfg, env = trainer.cfg, trainer.env
-    if trainer.image:
-        return _inspect_image_member(trainer, m, hp, key, n_picks)
-    g = m.graph
-    dist_fn = lambda a, b: trainer.agent.temporal_distance(m.agent, a, b)
-    obs0 = env.reset(key).obs
-    d_start = graph_lib.geodesic_from_start(g, obs0, dist_fn, hp["use_graph"])
-    eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
-    pick = jax.vmap(lambda k: curr_lib.sample_curriculum_goal(
-        k, g.nodes, g.node_mask, d_start, eta, cfg.top_k, hp["reachable_only"])[1])
-    idx = pick(jax.random.split(jax.random.fold_in(key, 1), n_picks))
-    share = jnp.zeros(g.nodes.shape[0]).at[jnp.maximum(idx, 0)].add(1.0) / n_picks
-    final = jnp.asarray(env.final_goals[0], jnp.float32)
-    plan = graph_lib.plan_path(g, obs0, final, dist_fn, cfg.max_waypoints, hp["planning"])
-    d_direct = dist_fn(obs0, final)
-    return {"nodes_xy": env.xy(g.nodes), "node_mask": g.node_mask, "d_start": d_start,
-            "eta": eta, "pick_share": share, "edge_count": jnp.sum(jnp.isfinite(g.edge_dist), 1),
-            "plan_xy": env.xy(plan.waypoints), "plan_count": plan.count,
-            "plan_reachable": plan.reachable, "plan_length": plan.geodesic_length,
-            "d_direct_start_final": d_direct, "alpha": m.alpha, "kl": m.kl,
-            "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final}
-
-
-def _inspect_image_member(trainer, m, hp, key, n_picks: int):
-    """``inspect_member`` for image envs: Eq. 5 and the plan on the embedded landmark graph
-    (as ``Trainer._choose_goals_image`` / ``_plan_image`` do), x-y from the landmarks' states."""
+    """What Eq. 5 and the planner see for one member from a fresh start. State envs: on the
+    graph of observations, to the first final goal. Image envs: on the embedded landmark graph
+    (as ``Trainer._choose_goals_image`` / ``_plan_image`` do), to the reset's final goal, x-y
+    from the landmarks' states."""
     import jax
     import jax.numpy as jnp
 
@@ -67,25 +39,31 @@ def _inspect_image_member(trainer, m, hp, key, n_picks: int):
 
     cfg, env, agent = trainer.cfg, trainer.env, trainer.agent
     g = m.graph
-    ge, dist = trainer._embedded(m)
-    s0 = env.reset(key)  # the final goal's image and state
-    e0 = agent.embed(m.agent, s0.obs)
-    d_start = graph_lib.geodesic_from_start(ge, e0, dist, hp["use_graph"])
+    if trainer.image:
+        graph, dist = trainer._embedded(m)
+        s0 = env.reset(key)  # with the final goal's image and state
+        start, goal = agent.embed(m.agent, s0.obs), agent.embed(m.agent, s0.goal)
+        node_states = trainer._node_states(m)
+        waypoint_states = lambda plan: jnp.where(
+            (plan.node_idx >= 0)[:, None], node_states[jnp.maximum(plan.node_idx, 0)],
+            s0.goal_state[None])
+    else:
+        graph, dist = g, lambda a, b: agent.temporal_distance(m.agent, a, b)
+        start, goal = env.reset(key).obs, jnp.asarray(env.final_goals[0], jnp.float32)
+        node_states = g.nodes
+        waypoint_states = lambda plan: plan.waypoints
+    d_start = graph_lib.geodesic_from_start(graph, start, dist, hp["use_graph"])
     eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
-    node_states = trainer._node_states(m)
     pick = jax.vmap(lambda k: curr_lib.sample_curriculum_goal(
         k, node_states, g.node_mask, d_start, eta, cfg.top_k, hp["reachable_only"])[1])
     idx = pick(jax.random.split(jax.random.fold_in(key, 1), n_picks))
     share = jnp.zeros(g.node_mask.shape[0]).at[jnp.maximum(idx, 0)].add(1.0) / n_picks
-    eg = agent.embed(m.agent, s0.goal)
-    plan = graph_lib.plan_path(ge, e0, eg, dist, cfg.max_waypoints, hp["planning"])
-    wp_states = jnp.where((plan.node_idx >= 0)[:, None], node_states[jnp.maximum(plan.node_idx, 0)],
-                          s0.goal_state[None])
+    plan = graph_lib.plan_path(graph, start, goal, dist, cfg.max_waypoints, hp["planning"])
     return {"nodes_xy": env.xy(node_states), "node_mask": g.node_mask, "d_start": d_start,
             "eta": eta, "pick_share": share, "edge_count": jnp.sum(jnp.isfinite(g.edge_dist), 1),
-            "plan_xy": env.xy(wp_states), "plan_count": plan.count,
+            "plan_xy": env.xy(waypoint_states(plan)), "plan_count": plan.count,
             "plan_reachable": plan.reachable, "plan_length": plan.geodesic_length,
-            "d_direct_start_final": dist(e0, eg), "alpha": m.alpha, "kl": m.kl,
+            "d_direct_start_final": dist(start, goal), "alpha": m.alpha, "kl": m.kl,
             "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final}
 
 

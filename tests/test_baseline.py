@@ -255,9 +255,10 @@ def test_her_learns_open_maze_reliably(kind):
         assert result["after"]["eval_success"] >= 0.8
 
 
-def test_unrolled_schedule_gives_the_cond_schedules_updates(kind="td3"):
+def test_unrolled_schedule_gives_the_cond_schedules_updates():
     """schedule='unrolled' (actor fixed at trace time, Polyak as a select) makes the same updates
     as the per-step lax.cond, from a start that is not the first step; a bad name is an error."""
+    kind = "td3"
     env = ToyPointEnv()
     agent = make_agent(kind, 2, 2, env.action_low, env.action_high, hidden=(16, 16),
                        actor_every=2, target_every=3)

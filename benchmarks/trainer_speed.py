@@ -71,12 +71,15 @@ def main():
                          env_steps_per_s_member=steps / dt, env_steps_per_s_total=n * steps / dt,
                          updates_per_s_member=ups / dt, updates_per_s_total=n * ups / dt))
         r = rows[-1]
-        r["cost_vs_first"] = r["seconds"] / rows[0]["seconds"]  # same chunk, more members
+        # same chunk, more members; relative to the first row measured (1 member only when the
+        # --seeds list starts at 1)
+        r["cost_vs_first"] = r["seconds"] / rows[0]["seconds"]
+        r["first_members"] = rows[0]["members"]
         print(f"members {n:3d}: compile {compile_s:6.1f}s  {r['env_steps_per_s_total']:10,.0f} env "
               f"steps/s total  {r['updates_per_s_member']:8,.0f} updates/s per member", flush=True)
         save_results(args.out, rows, preset=args.preset, overrides=overrides, complete=False)
     print("\n| members | env steps/s (total) | updates/s per member | updates/s total | "
-          "cost vs 1 | compile s |\n|---:|---:|---:|---:|---:|---:|")
+          f"cost vs {rows[0]['members']} | compile s |\n|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r['members']} | {r['env_steps_per_s_total']:,.0f} | {r['updates_per_s_member']:,.0f} "
               f"| {r['updates_per_s_total']:,.0f} | {r['cost_vs_first']:.2f} | {r['compile_s']:.0f} |")

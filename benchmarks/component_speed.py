@@ -18,6 +18,9 @@ Pieces, each jitted and vmapped over members, timed after a warm-up (median of `
   trainer runs them (policy, MJX step, waypoints);
 - ``rebuild``: alpha (KDE), dead-code resampling and the graph rebuild.
 
+Each row also records each piece's lower + compile seconds (``<piece>_compile_s``): where the
+trainer's compile time goes.
+
 From these, per member: the time of one iteration = updates_per_iter agent updates (the
 configured ``update_schedule``'s piece) + vq_updates_per_iter VQ updates + 1 rollout (training
 and evaluation envs together) + rebuild / graph_every. (Before 2026-12-13 the rollout piece ran
@@ -38,8 +41,11 @@ from benchmarks.results_io import save_results  # noqa: E402
 
 
 def _time(fn, args, repeats):
+    """(median run seconds, lower + compile seconds) of ``jax.jit(fn)`` on ``args``."""
     import jax
+    t = time.perf_counter()
     compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t
     jax.block_until_ready(compiled(*args))
     times = []
     for _ in range(repeats):
@@ -47,7 +53,7 @@ def _time(fn, args, repeats):
         jax.block_until_ready(compiled(*args))
         times.append(time.perf_counter() - t)
     times.sort()
-    return times[len(times) // 2]
+    return times[len(times) // 2], compile_s
 
 
 def main():
@@ -140,11 +146,13 @@ def main():
                "rebuild": rebuild}
         row = dict(members=n, label=args.label, steps=n_steps)
         for p in pieces:
-            dt = _time(fns[p], (members, hp, keys), args.repeats)
+            dt, compile_s = _time(fns[p], (members, hp, keys), args.repeats)
             per = dt / n_steps if p.startswith(("loop", "agent", "vq")) else dt
             row[p + "_ms"] = 1e3 * per
+            row[p + "_compile_s"] = compile_s
             print(f"members {n:3d} {p:13s} {1e3 * per:9.3f} ms"
-                  + (" per step" if per is not dt else ""), flush=True)
+                  + (" per step" if per is not dt else "     ")
+                  + f"  (lower + compile {compile_s:.1f} s)", flush=True)
         s = tr.sizes
         agent_piece = "agent_" + cfg.update_schedule
         if all(k + "_ms" in row for k in (agent_piece, "vq", "rollout", "rebuild")):

@@ -56,6 +56,79 @@ def _time(fn, args, repeats):
     return times[len(times) // 2], compile_s
 
 
+def build_pieces(tr, cfg, n, hp, n_steps):
+    """The timed pieces of one iteration for ``n`` members of trainer ``tr``: ``(fns, args)``,
+    each ``fns[name](*args)`` a pure function to jit (profile_trace.py uses them too)."""
+    import jax
+    import jax.numpy as jnp
+
+    key = jax.random.key(0)
+    state = jax.jit(tr.init)(key)
+
+    def fill(m, hp_m):  # two random rollouts stored, so HER has episodes to draw from
+        for i in range(2):
+            k = jax.random.fold_in(m.key, i)
+            s0 = tr._reset(k)
+            ro, _ = tr._rollout(m, k, hp_m, s0, jnp.asarray(True), explore=True)
+            m = tr._store(m, ro)
+        return m
+
+    members = jax.jit(jax.vmap(fill))(state.members, hp)
+    jax.block_until_ready(members)
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n))
+
+    def agent_updates(mode):
+        def f(ms, hps, ks):
+            def one(m, h, k):
+                first = None if mode == "select" else jnp.int32(0)
+                a, met = tr.baseline.update_steps(
+                    m.agent, m.buffer, k, h, n_steps, cfg.batch_size, first_step=first,
+                    schedule="unrolled" if mode == "unrolled" else "cond")
+                return a, met["critic_loss"]
+            return jax.vmap(one)(ms, hps, ks)
+        return f
+
+    def vq_updates(ms, hps, ks):
+        def one(m, h, k):
+            def step(s, kk):
+                batch, _ = tr._recent(m, kk, cfg.vq_batch_size)
+                return tr.vq.update(s, batch, h["vq_lr"])
+            return jax.lax.scan(step, m.vq, jax.random.split(k, n_steps))
+        return jax.vmap(one)(ms, hps, ks)
+
+    def rollout(ms, hps, ks):  # as Trainer.iteration: E training + E evaluation envs
+        def one(m, h, k):
+            e = cfg.num_envs
+            s0 = tr._reset(k, 2 * e)
+            explore = jnp.arange(2 * e) < e
+            ro, _ = tr._rollout(m, k, h, s0, jnp.zeros((2 * e,), bool), explore=explore)
+            return ro.obs
+        return jax.vmap(one)(ms, hps, ks)
+
+    def rebuild(ms, hps, ks):
+        if tr.image:
+            return jax.vmap(tr._rebuild_image)(ms, ks, hps).alpha
+        return jax.vmap(tr._rebuild)(ms, ks, hps).alpha
+
+    def loop(ms, hps, ks):
+        x = jnp.zeros((n,), jnp.float32)
+        return jax.lax.scan(lambda c, _: (c + 1.0, None), x, None, length=n_steps)[0]
+
+    def loop_cond(ms, hps, ks):
+        x = jnp.zeros((n,), jnp.float32)
+
+        def step(c, i):
+            c = jax.lax.cond(i % 2 == 0, lambda v: v * 1.0001 + 1.0, lambda v: v, c)
+            return c, None
+        return jax.lax.scan(step, x, jnp.arange(n_steps))[0]
+
+    fns = {"loop": loop, "loop_cond": loop_cond, "agent_cond": agent_updates("cond"),
+           "agent_select": agent_updates("select"),
+           "agent_unrolled": agent_updates("unrolled"), "vq": vq_updates, "rollout": rollout,
+           "rebuild": rebuild}
+    return fns, (members, hp, keys)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--preset", default="PointNMaze")
@@ -68,9 +141,6 @@ def main():
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
 
-    import jax
-    import jax.numpy as jnp
-
     from benchmarks.trainer_speed import trainers_by_members
     from cqm_jax import config
 
@@ -80,73 +150,10 @@ def main():
     n_steps = args.steps
     rows = []
     for n, cfg, tr, hp in trainers_by_members(base, [int(s) for s in args.members.split(",")]):
-        key = jax.random.key(0)
-        state = jax.jit(tr.init)(key)
-
-        def fill(m, hp_m):  # two random rollouts stored, so HER has episodes to draw from
-            for i in range(2):
-                k = jax.random.fold_in(m.key, i)
-                s0 = tr._reset(k)
-                ro, _ = tr._rollout(m, k, hp_m, s0, jnp.asarray(True), explore=True)
-                m = tr._store(m, ro)
-            return m
-
-        members = jax.jit(jax.vmap(fill))(state.members, hp)
-        jax.block_until_ready(members)
-        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n))
-
-        def agent_updates(mode):
-            def f(ms, hps, ks):
-                def one(m, h, k):
-                    first = None if mode == "select" else jnp.int32(0)
-                    a, met = tr.baseline.update_steps(
-                        m.agent, m.buffer, k, h, n_steps, cfg.batch_size, first_step=first,
-                        schedule="unrolled" if mode == "unrolled" else "cond")
-                    return a, met["critic_loss"]
-                return jax.vmap(one)(ms, hps, ks)
-            return f
-
-        def vq_updates(ms, hps, ks):
-            def one(m, h, k):
-                def step(s, kk):
-                    batch, _ = tr._recent(m, kk, cfg.vq_batch_size)
-                    return tr.vq.update(s, batch, h["vq_lr"])
-                return jax.lax.scan(step, m.vq, jax.random.split(k, n_steps))
-            return jax.vmap(one)(ms, hps, ks)
-
-        def rollout(ms, hps, ks):  # as Trainer.iteration: E training + E evaluation envs
-            def one(m, h, k):
-                e = cfg.num_envs
-                s0 = tr._reset(k, 2 * e)
-                explore = jnp.arange(2 * e) < e
-                ro, _ = tr._rollout(m, k, h, s0, jnp.zeros((2 * e,), bool), explore=explore)
-                return ro.obs
-            return jax.vmap(one)(ms, hps, ks)
-
-        def rebuild(ms, hps, ks):
-            if tr.image:
-                return jax.vmap(tr._rebuild_image)(ms, ks, hps).alpha
-            return jax.vmap(tr._rebuild)(ms, ks, hps).alpha
-
-        def loop(ms, hps, ks):
-            x = jnp.zeros((n,), jnp.float32)
-            return jax.lax.scan(lambda c, _: (c + 1.0, None), x, None, length=n_steps)[0]
-
-        def loop_cond(ms, hps, ks):
-            x = jnp.zeros((n,), jnp.float32)
-
-            def step(c, i):
-                c = jax.lax.cond(i % 2 == 0, lambda v: v * 1.0001 + 1.0, lambda v: v, c)
-                return c, None
-            return jax.lax.scan(step, x, jnp.arange(n_steps))[0]
-
-        fns = {"loop": loop, "loop_cond": loop_cond, "agent_cond": agent_updates("cond"),
-               "agent_select": agent_updates("select"),
-               "agent_unrolled": agent_updates("unrolled"), "vq": vq_updates, "rollout": rollout,
-               "rebuild": rebuild}
+        fns, fn_args = build_pieces(tr, cfg, n, hp, n_steps)
         row = dict(members=n, label=args.label, steps=n_steps)
         for p in pieces:
-            dt, compile_s = _time(fns[p], (members, hp, keys), args.repeats)
+            dt, compile_s = _time(fns[p], fn_args, args.repeats)
             per = dt / n_steps if p.startswith(("loop", "agent", "vq")) else dt
             row[p + "_ms"] = 1e3 * per
             row[p + "_compile_s"] = compile_s

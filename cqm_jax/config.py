@@ -23,7 +23,7 @@ CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file
 # Scalars that may be traced (and swept with vmap). Everything else is static.
 TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "policy_noise",
           "noise_clip", "action_l2", "sac_alpha_lr", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
-          "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only",
+          "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only", "early_resample",
           "curriculum", "use_graph", "planning", "goal_convergence")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
@@ -102,6 +102,10 @@ class Config:
     # Measured (benchmarks/results/pointn_h100_session2_ab): 1 starved exploration when the
     # graph was disconnected; 4/4 seeds reached alpha 1 with 0, 2/4 with 1.
     reachable_only: float = 0.0
+    # 1 (ours): after the first iteration's VQ updates, codes none of them used are re-drawn
+    # from encoder outputs (the resampling rule), so the codebook starts from data; 0: the first
+    # resample is the first rebuild's (iteration graph_every). Unmeasured on learning so far.
+    early_resample: float = 0.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")
     use_graph: float = 1.0  # 0: direct TemporalDist instead of geodesic ("without graph")
@@ -283,7 +287,8 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(cfg.vq_updates_per_step > 0, "vq_updates_per_step", "must be positive")
     for f in ("actor_lr", "critic_lr", "vq_lr", "sac_alpha_lr", "kde_bandwidth"):
         need(getattr(cfg, f) > 0, f, "must be positive")
-    for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only"):
+    for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only",
+              "early_resample"):
         need(0 <= getattr(cfg, f) <= 1, f, "must lie in [0, 1]")
     for f in SWITCHES:
         need(getattr(cfg, f) in (0, 1), f, "must be 0 or 1 (false or true)")

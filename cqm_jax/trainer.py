@@ -14,7 +14,9 @@ One CQM iteration (paper Algorithm 1, SPEC section 2) for the E parallel envs of
      visited codes;
   5. every M iterations: refit alpha (Eq. 6, KDE KL), resample dead codes, rebuild the graph
      (Alg. 2 + edges + Floyd-Warshall), reset the visit counts;
-  6. gradient steps: agent critic/actor + graph critic (``Baseline.update_steps``) and VQ-VAE.
+  6. gradient steps: agent critic/actor + graph critic (``Baseline.update_steps``) and VQ-VAE;
+     after the first iteration's, with ``early_resample`` on (ours, off by default), the codes
+     those VQ steps left unused are re-drawn from data (``_early_resample``).
 
 Because the evaluation episodes share step 3's rollout, they measure the agent and graph as
 they are at the start of the iteration, i.e. after the previous iteration's steps 5-6: the
@@ -431,6 +433,18 @@ class Trainer:
         return m.replace(vq=vq, graph=g, alpha=jnp.asarray(alpha, jnp.float32), kl=kl,
                          curriculum=curr_lib.reset_counts(m.curriculum))
 
+    def _early_resample(self, m: MemberState, vq, key, hp):
+        """``early_resample`` (ours; a traced 0/1, on when > 0.5), run after the first
+        iteration's VQ updates: the codes that none of them used are re-drawn from encoder
+        outputs of recent observations by the resampling rule (``resample_dead_codes``), so the
+        codebook starts from data instead of N(0, 1); off, the first resample is the first
+        rebuild's. On an H100, a seed whose first iteration used 1-2 of the 128 codes stayed
+        behind in both PointNMaze runs of sessions 2 and 4 (every seed used 2-27 then)."""
+        recent, _ = self._recent(m, jax.random.fold_in(key, 1), min(self.cfg.kde_samples, 4096))
+        redrawn = self.vq.resample_dead_codes(vq, recent, jax.random.fold_in(key, 2))
+        on = graph_lib.switch_on(hp["early_resample"])
+        return jax.tree.map(lambda a, b: jnp.where(on, a, b), redrawn, vq)
+
     def _vq_updates(self, m: MemberState, key, hp):
         cfg = self.cfg
 
@@ -486,6 +500,8 @@ class Trainer:
                                                 cfg.batch_size, first_step=it * n_upd,
                                                 schedule=cfg.update_schedule)
         vq, vq_met = self._vq_updates(m, k_vq, hp)
+        vq = jax.lax.cond(it == 0, lambda v: self._early_resample(m, v, k_vq, hp),
+                          lambda v: v, vq)
         m = m.replace(key=key, agent=agent, vq=vq, last_goals=goals, last_is_final=is_final)
         if self.image:
             m = m.replace(images=m.images.replace(last_goal_images=goal_img))

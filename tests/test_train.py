@@ -269,6 +269,32 @@ def test_ablation_switches_off_in_the_compiled_trainer(run_copy, run_a):
     assert all(a > 0 for a in ref[-1]["alpha"])
 
 
+def test_early_resample_redraws_only_the_unused_codes(trainer):
+    """``early_resample`` on: every code the first iteration's VQ updates left unused becomes a
+    distinct encoder output of a recent observation, the used ones stay, usage is reset; off:
+    the VQ state comes back bitwise unchanged."""
+    from cqm_jax.trainer import hparams_from_config
+
+    state = jax.jit(trainer.init)(jax.random.key(0))
+    m = jax.tree.map(lambda x: x[0], state.members)
+    obs = m.vq_buffer.obs
+    m = m.replace(vq_buffer=m.vq_buffer.replace(
+        obs=3.0 * jax.random.normal(jax.random.key(1), obs.shape, obs.dtype),
+        size=jax.numpy.int32(obs.shape[0])))
+    used = np.arange(trainer.cfg.num_codes) < 5
+    vq = m.vq.replace(usage=jax.numpy.asarray(used, np.float32))
+    out = {}
+    for flag in (0.0, 1.0):
+        hp = hparams_from_config(trainer.cfg.replace(early_resample=flag))
+        out[flag] = jax.jit(trainer._early_resample)(m, vq, jax.random.key(2), hp)
+    assert_same_state(out[0.0], vq)
+    old, new = np.asarray(vq.codebook), np.asarray(out[1.0].codebook)
+    np.testing.assert_array_equal(new[used], old[used])
+    assert not np.any(np.all(new[~used] == old[~used], axis=1))
+    assert len(np.unique(new[~used], axis=0)) == int((~used).sum())
+    assert float(np.sum(np.asarray(out[1.0].usage))) == 0.0
+
+
 def test_ablation_switches_read_and_validated():
     """The four switches are traced floats: YAML/CLI true/false/yes/no/on/off and 0/1 read as
     1.0/0.0, anything else is refused naming the field and the value."""
@@ -376,6 +402,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(curriculum=2.0), "curriculum", "2.0"),
     (dict(update_schedule="fast"), "update_schedule", "fast"),
     (dict(fuse_critics="yes"), "fuse_critics", "yes"),
+    (dict(early_resample=2.0), "early_resample", "2.0"),
 ]
 
 

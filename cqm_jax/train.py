@@ -104,6 +104,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-progress", action="store_true", help="plain log lines, no progress bar")
     ap.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                     help="stop (with a checkpoint) after the chunk that passes this wall time")
+    ap.add_argument("--compile-cache", default=None, metavar="DIR|off",
+                    help="JAX persistent compilation cache: a second run of the same program "
+                         "loads it instead of compiling (default $CQM_COMPILE_CACHE or "
+                         "~/.cache/cqm_jax/xla; off: none)")
     for f in dataclasses.fields(Config):
         flag = "--" + f.name.replace("_", "-")
         ap.add_argument(flag, dest=f.name, default=None,
@@ -423,9 +427,38 @@ def _draw(plots, trainer, state, hp, rows, labels, run_dir):
 _JIT_CACHE: dict = {}  # the jitted example_plan of the current trainer (plots)
 
 
+def use_compile_cache(path: str | None) -> str | None:
+    """Point JAX's persistent compilation cache at ``path`` (None: $CQM_COMPILE_CACHE or
+    ~/.cache/cqm_jax/xla; "off": no cache); returns the directory in use, or None.
+
+    A cache JAX was already given (``jax_compilation_cache_dir`` set by the caller, e.g. a
+    notebook or the tests) is kept. A given directory that cannot be created is an error
+    (``OSError``); the default one only turns the cache off, with a message.
+    """
+    if jax.config.jax_compilation_cache_dir:
+        return jax.config.jax_compilation_cache_dir
+    given = path is not None
+    path = path if given else os.environ.get(
+        "CQM_COMPILE_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "cqm_jax", "xla"))
+    if path.lower() == "off":
+        return None
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as e:
+        if given:
+            raise OSError(f"--compile-cache: cannot create {path!r}: {e}") from e
+        print(f"[cqm] no compilation cache ({path!r}: {e})", file=sys.stderr)
+        return None
+    jax.config.update("jax_compilation_cache_dir", path)
+    return path
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        cache = use_compile_cache(args.compile_cache)
+        if cache:
+            print(f"[cqm] compilation cache: {cache} (--compile-cache off: none)", flush=True)
         if args.resume:
             cfg, sweeps, ablations = load_run_config(args.resume)
             run_dir = args.resume

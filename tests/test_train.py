@@ -550,6 +550,28 @@ def test_main_resume_of_broken_run_returns_2(run_copy, capsys):
     assert "no checkpoint found" in capsys.readouterr().err
 
 
+def test_compile_cache_choice(tmp_path, monkeypatch):
+    """``--compile-cache``: a cache JAX already has is kept; "off" sets none; a given directory
+    that cannot be made is an error naming the flag; the default comes from $CQM_COMPILE_CACHE."""
+    orig = jax.config.jax_compilation_cache_dir
+    assert orig, "conftest.py sets the tests' cache"
+    assert train.use_compile_cache(str(tmp_path / "other")) == orig
+    try:
+        jax.config.update("jax_compilation_cache_dir", None)
+        assert train.use_compile_cache("off") is None
+        assert not jax.config.jax_compilation_cache_dir
+        blocker = tmp_path / "a_file"
+        blocker.write_text("")
+        with pytest.raises(OSError, match="--compile-cache"):
+            train.use_compile_cache(str(blocker / "sub"))
+        monkeypatch.setenv("CQM_COMPILE_CACHE", str(tmp_path / "from_env"))
+        assert train.use_compile_cache(None) == str(tmp_path / "from_env")
+        assert os.path.isdir(tmp_path / "from_env")
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "from_env")
+    finally:
+        jax.config.update("jax_compilation_cache_dir", orig)
+
+
 def test_steps_to_success_reads_first_crossings():
     """A row's evaluation measures the agent at the start of its iteration, trained on the
     previous row's env steps (0 for the first row): that is the count reported."""

@@ -181,8 +181,15 @@ class Trainer:
             last_is_final=jnp.ones((cfg.num_envs,), bool))
 
     def init(self, key: jax.Array) -> RunState:
-        """Independent members from one root key (one fold per member)."""
-        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(self.n_members))
+        """Members from one root key: member i gets ``fold_in(key, i mod cfg.seeds)``.
+
+        Members are ordered point-major (``train.members_of``: every seed of the first sweep
+        point or ablation group, then of the next), so ``seed s`` of every point starts from the
+        same networks, codebook and PRNG stream: sweeps and ablations compare paired seeds, and
+        they part only where their hyperparameters act. Without sweeps, member i is seed i.
+        """
+        seed = jnp.arange(self.n_members) % max(self.cfg.seeds, 1)
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(seed)
         return RunState(members=jax.vmap(self.init_member)(keys), iteration=jnp.int32(0),
                         env_steps=jnp.int32(0))
 

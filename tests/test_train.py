@@ -158,6 +158,19 @@ def test_vmapped_seeds_differ(run_a, restore, trainer):
 
 
 # ---- 3. determinism ----------------------------------------------------------------------------
+def test_sweep_points_share_their_seeds(env):
+    """Two sweep points x 2 seeds: ``seed s`` of both points starts bitwise equal (paired
+    comparisons), the two seeds of one point differ."""
+    tr = make_train(CFG, env, 2 * CFG.seeds)
+    members = jax.jit(tr.init)(jax.random.key(CFG.seed)).members
+    member = lambda i: jax.tree.map(lambda x: x[i], members)
+    for s in range(CFG.seeds):
+        assert_same_state(member(s), member(CFG.seeds + s))
+    a, b = member(0).agent.critic_params, member(1).agent.critic_params
+    assert any(np.any(np.asarray(x) != np.asarray(y))
+               for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
 def test_same_seed_twice_is_identical(run_a, run_b, restore):
     """Two runs from the same seed: bitwise the same states (every checkpoint) and metrics."""
     (dir_a, sum_a), (dir_b, sum_b) = run_a, run_b

@@ -361,8 +361,7 @@ class Trainer:
         kl = curr_lib.kde_kl(self._vq_latents(m.vq, final), self._vq_latents(m.vq, achieved),
                              hp["kde_bandwidth"])
         alpha = self._alpha(kl, hp)
-        recent, _ = self._recent(m, k_res, min(cfg.kde_samples, 4096))
-        vq = self.vq.resample_dead_codes(m.vq, recent, k_rs, usage=m.curriculum.counts)
+        vq = self._resample_codes(m, m.vq, k_res, k_rs, usage=m.curriculum.counts)
         cand_img, cand_state = self._recent(m, k_cand, cfg.landmark_candidates)
         lm = self._refresh_landmarks(m.images.landmarks, vq, k_lm, cand_img, cand_state)
         emb = self.agent.embed(m.agent, lm.image)
@@ -426,8 +425,7 @@ class Trainer:
         final = self.env.final_goal_samples(k_gf, cfg.kde_samples, like=like)
         kl = curr_lib.kde_kl(final, achieved, hp["kde_bandwidth"])
         alpha = self._alpha(kl, hp)
-        recent = self._recent_obs(m.vq_buffer, k_res, min(cfg.kde_samples, 4096))
-        vq = self.vq.resample_dead_codes(m.vq, recent, k_rs, usage=m.curriculum.counts)
+        vq = self._resample_codes(m, m.vq, k_res, k_rs, usage=m.curriculum.counts)
         if cfg.landmarks == "codes":
             cands = self.vq.decode_codes(vq)
             codes = jnp.arange(cfg.num_codes, dtype=jnp.int32)
@@ -440,6 +438,12 @@ class Trainer:
         return m.replace(vq=vq, graph=g, alpha=jnp.asarray(alpha, jnp.float32), kl=kl,
                          curriculum=curr_lib.reset_counts(m.curriculum))
 
+    def _resample_codes(self, m: MemberState, vq, k_obs, k_draw, usage=None):
+        """Dead-code resampling (``resample_dead_codes``) of ``vq`` from up to 4,096 recent
+        observations (``kde_samples`` of them) of the VQ buffer; ``usage`` as there."""
+        recent, _ = self._recent(m, k_obs, min(self.cfg.kde_samples, 4096))
+        return self.vq.resample_dead_codes(vq, recent, k_draw, usage=usage)
+
     def _early_resample(self, m: MemberState, vq, key, hp):
         """``early_resample`` (ours; a traced 0/1, on when > 0.5), run after the first
         iteration's VQ updates: the codes that none of them used are re-drawn from encoder
@@ -447,8 +451,8 @@ class Trainer:
         codebook starts from data instead of N(0, 1); off, the first resample is the first
         rebuild's. On an H100, a seed whose first iteration used 1-2 of the 128 codes stayed
         behind in both PointNMaze runs of sessions 2 and 4 (every seed used 2-27 then)."""
-        recent, _ = self._recent(m, jax.random.fold_in(key, 1), min(self.cfg.kde_samples, 4096))
-        redrawn = self.vq.resample_dead_codes(vq, recent, jax.random.fold_in(key, 2))
+        redrawn = self._resample_codes(m, vq, jax.random.fold_in(key, 1),
+                                       jax.random.fold_in(key, 2))
         on = graph_lib.switch_on(hp["early_resample"])
         return jax.tree.map(lambda a, b: jnp.where(on, a, b), redrawn, vq)
 

@@ -100,8 +100,8 @@ def main():
     import jax
 
     from benchmarks.component_speed import build_pieces
-    from benchmarks.trainer_speed import trainers_by_members
-    from cqm_jax import config, sharding
+    from benchmarks.trainer_speed import compiled_chunk, trainers_by_members
+    from cqm_jax import config
 
     overrides = dict(kv.split("=", 1) for kv in args.set)
     if args.piece == "chunk":
@@ -109,10 +109,7 @@ def main():
     base = config.from_dict(overrides, config.load_preset(args.preset))
     (n, cfg, tr, hp), = trainers_by_members(base, [args.members])
     if args.piece == "chunk":
-        key = jax.random.key(0)
-        init_fn, chunk_fn, hp, _, _ = sharding.shard_train(tr, key, hp)
-        state = init_fn(key)
-        compiled = chunk_fn.lower(state, hp).compile()
+        compiled, state, hp, _ = compiled_chunk(tr, hp, jax.random.key(0))
         state, met = compiled(state, hp)  # first chunk: random phase, buffer fill
 
         def call():
@@ -130,15 +127,15 @@ def main():
     jax.block_until_ready(call())  # warm
 
     os.makedirs(args.trace_dir, exist_ok=True)
-    before = set(glob.glob(os.path.join(args.trace_dir, "**", "perfetto_trace.json.gz"),
-                           recursive=True))
+    traces = lambda: set(glob.glob(os.path.join(args.trace_dir, "**", "perfetto_trace.json.gz"),
+                                   recursive=True))
+    before = traces()
     t = time.perf_counter()
     with jax.profiler.trace(args.trace_dir, create_perfetto_trace=True):
         for _ in range(args.repeats):
             jax.block_until_ready(call())
     wall = (time.perf_counter() - t) / args.repeats
-    new = sorted(set(glob.glob(os.path.join(args.trace_dir, "**", "perfetto_trace.json.gz"),
-                               recursive=True)) - before, key=os.path.getmtime)
+    new = sorted(traces() - before, key=os.path.getmtime)
     if not new:
         raise RuntimeError(f"the profiler wrote no perfetto_trace.json.gz under {args.trace_dir}")
     with gzip.open(new[-1]) as f:

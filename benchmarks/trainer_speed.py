@@ -32,6 +32,18 @@ def trainers_by_members(base, counts):
         yield n, cfg, make_train(cfg, env), train.members_of(cfg, {})[1]
 
 
+def compiled_chunk(tr, hp, key):
+    """``(compiled train_chunk, initial state, placed hparams, lower + compile seconds)`` of
+    trainer ``tr`` as ``train.run`` builds them (``sharding.shard_train``)."""
+    from cqm_jax import sharding
+
+    init_fn, chunk_fn, hp, _, _ = sharding.shard_train(tr, key, hp)
+    state = init_fn(key)
+    t = time.perf_counter()
+    compiled = chunk_fn.lower(state, hp).compile()
+    return compiled, state, hp, time.perf_counter() - t
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--preset", default="PointNMaze")
@@ -44,19 +56,14 @@ def main():
 
     import jax
 
-    from cqm_jax import config, sharding
+    from cqm_jax import config
 
     overrides = dict(kv.split("=", 1) for kv in args.set)
     base = config.from_dict({**overrides, "iters_per_chunk": args.iters_per_chunk},
                             config.load_preset(args.preset))
     rows = []
     for n, cfg, tr, hp in trainers_by_members(base, [int(s) for s in args.seeds.split(",")]):
-        key = jax.random.key(0)
-        init_fn, chunk_fn, hp, _, _ = sharding.shard_train(tr, key, hp)
-        state = init_fn(key)
-        t = time.perf_counter()
-        compiled = chunk_fn.lower(state, hp).compile()
-        compile_s = time.perf_counter() - t
+        compiled, state, hp, compile_s = compiled_chunk(tr, hp, jax.random.key(0))
         state, met = compiled(state, hp)  # warm-up (first buffer fill, random phase)
         jax.block_until_ready(met)
         t = time.perf_counter()

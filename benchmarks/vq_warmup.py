@@ -37,17 +37,14 @@ def main():
     import jax
     import numpy as np
 
-    from benchmarks.trainer_speed import trainers_by_members
-    from cqm_jax import config, sharding
+    from benchmarks.trainer_speed import compiled_chunk, trainers_by_members
+    from cqm_jax import config
 
     overrides = {"updates_per_step": "0.001", **dict(kv.split("=", 1) for kv in args.set),
                  "iters_per_chunk": "1"}
     base = config.from_dict(overrides, config.load_preset(args.preset))
     (n, cfg, tr, hp), = trainers_by_members(base, [args.seeds])
-    key = jax.random.key(cfg.seed)
-    init_fn, chunk_fn, hp, _, _ = sharding.shard_train(tr, key, hp)
-    state = init_fn(key)
-    compiled = chunk_fn.lower(state, hp).compile()
+    compiled, state, hp, _ = compiled_chunk(tr, hp, jax.random.key(cfg.seed))
     rows = []
     for it in range(args.iters):
         t = time.perf_counter()

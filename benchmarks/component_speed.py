@@ -122,11 +122,17 @@ def build_pieces(tr, cfg, n, hp, n_steps):
             return c, None
         return jax.lax.scan(step, x, jnp.arange(n_steps))[0]
 
+    def scoped(f):  # traced under cfg.matmul_precision, as Trainer.train_chunk is
+        def g(*args):
+            with tr.precision():
+                return f(*args)
+        return g
+
     fns = {"loop": loop, "loop_cond": loop_cond, "agent_cond": agent_updates("cond"),
            "agent_select": agent_updates("select"),
            "agent_unrolled": agent_updates("unrolled"), "vq": vq_updates, "rollout": rollout,
            "rebuild": rebuild}
-    return fns, (members, hp, keys)
+    return {name: scoped(f) for name, f in fns.items()}, (members, hp, keys)
 
 
 def main():

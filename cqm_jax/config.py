@@ -29,6 +29,8 @@ TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
 SWITCHES = ("curriculum", "use_graph", "planning", "goal_convergence")
+# matmul_precision -> the dot algorithm set around the trainer's tracing (None: JAX's default)
+MATMUL_PRECISIONS = {"default": None, "bf16": "BF16_BF16_F32", "f32": "F32_F32_F32"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +64,11 @@ class Config:
     # updates, a third fewer matmul launches). "auto": on for GPUs, off on CPUs (there the
     # batched matmuls were slower: 61 vs 48 ms per PointNMaze update on 2 cores); "on" | "off"
     fuse_critics: str = "auto"
+    # matmul and conv precision of every network inside the trainer (ours; static). "default":
+    # JAX's (TF32 tensor cores on H100/H200, float32 on CPUs); "bf16": bfloat16 inputs with
+    # float32 accumulation (XLA's BF16_BF16_F32 dot algorithm, the fastest on tensor cores);
+    # "f32": true float32 (F32_F32_F32). The KDE's kernel matrix keeps HIGHEST whatever this is.
+    matmul_precision: str = "default"
     # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)
     encoder_features: int = 50
     encoder_filters: int = 32
@@ -102,10 +109,13 @@ class Config:
     # Measured (benchmarks/results/pointn_h100_session2_ab): 1 starved exploration when the
     # graph was disconnected; 4/4 seeds reached alpha 1 with 0, 2/4 with 1.
     reachable_only: float = 0.0
-    # 1 (ours): after the first iteration's VQ updates, codes none of them used are re-drawn
-    # from encoder outputs (the resampling rule), so the codebook starts from data; 0: the first
-    # resample is the first rebuild's (iteration graph_every). Unmeasured on learning so far.
-    early_resample: float = 0.0
+    # 1 (ours, the default since session 5): after the first iteration's VQ updates, codes none
+    # of them used are re-drawn from encoder outputs (the resampling rule), so the codebook
+    # starts from data; 0: the first resample is the first rebuild's (iteration graph_every).
+    # Measured (benchmarks/results/pointn_h100_session5_early_resample, paired seeds): with 0 a
+    # seed whose VQ used 1 code until the first rebuild needed 192k env steps to 0.9; with 1
+    # every seed passed 0.9 by 72k.
+    early_resample: float = 1.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")
     use_graph: float = 1.0  # 0: direct TemporalDist instead of geodesic ("without graph")
@@ -277,6 +287,8 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(cfg.agent in ("auto", "td3", "sac"), "agent", "must be 'td3', 'sac' or 'auto'")
     need(cfg.landmarks in ("codes", "replay"), "landmarks", "must be 'codes' or 'replay'")
     need(cfg.fuse_critics in ("auto", "on", "off"), "fuse_critics", "must be 'auto', 'on' or 'off'")
+    need(cfg.matmul_precision in MATMUL_PRECISIONS, "matmul_precision",
+         f"must be one of {sorted(MATMUL_PRECISIONS)}")
     need(cfg.update_schedule in ("unrolled", "cond"), "update_schedule",
          "must be 'unrolled' or 'cond'")
     need(len(cfg.hidden) > 0 and all(h > 0 for h in cfg.hidden), "hidden", "needs positive sizes")

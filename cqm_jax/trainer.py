@@ -15,7 +15,7 @@ One CQM iteration (paper Algorithm 1, SPEC section 2) for the E parallel envs of
   5. every M iterations: refit alpha (Eq. 6, KDE KL), resample dead codes, rebuild the graph
      (Alg. 2 + edges + Floyd-Warshall), reset the visit counts;
   6. gradient steps: agent critic/actor + graph critic (``Baseline.update_steps``) and VQ-VAE;
-     after the first iteration's, with ``early_resample`` on (ours, off by default), the codes
+     after the first iteration's, with ``early_resample`` on (ours, on by default), the codes
      those VQ steps left unused are re-drawn from data (``_early_resample``).
 
 Because the evaluation episodes share step 3's rollout, they measure the agent and graph as
@@ -52,6 +52,7 @@ real branches of the compiled program rather than selects evaluated for every me
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from typing import Any
 
@@ -66,7 +67,7 @@ from cqm_jax import waypoints as wp_lib
 from cqm_jax.agents import AgentState, make_agent
 from cqm_jax.baseline import is_image_env, make_baseline
 from cqm_jax.buffer import BufferState, make_buffer, make_image_buffer
-from cqm_jax.config import TRACED, Config, derived, validate
+from cqm_jax.config import MATMUL_PRECISIONS, TRACED, Config, derived, validate
 from cqm_jax.vqvae import VQState, make_vqvae
 
 
@@ -180,6 +181,14 @@ class Trainer:
             last_goals=jnp.zeros((cfg.num_envs, obs_size), jnp.float32),
             last_is_final=jnp.ones((cfg.num_envs,), bool))
 
+    def precision(self):
+        """Context for tracing the trainer's functions: every matmul and conv inside it uses
+        ``cfg.matmul_precision``'s dot algorithm (``config.MATMUL_PRECISIONS``); "default"
+        leaves JAX's choice. ``init`` and ``train_chunk`` enter it themselves; a caller that
+        jits other methods (benchmarks) wraps them in it."""
+        algo = MATMUL_PRECISIONS[self.cfg.matmul_precision]
+        return contextlib.nullcontext() if algo is None else jax.default_matmul_precision(algo)
+
     def init(self, key: jax.Array) -> RunState:
         """Members from one root key: member i gets ``fold_in(key, i mod cfg.seeds)``.
 
@@ -190,8 +199,9 @@ class Trainer:
         """
         seed = jnp.arange(self.n_members) % max(self.cfg.seeds, 1)
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(seed)
-        return RunState(members=jax.vmap(self.init_member)(keys), iteration=jnp.int32(0),
-                        env_steps=jnp.int32(0))
+        with self.precision():
+            members = jax.vmap(self.init_member)(keys)
+        return RunState(members=members, iteration=jnp.int32(0), env_steps=jnp.int32(0))
 
     @property
     def max_nodes(self) -> int:
@@ -548,8 +558,9 @@ class Trainer:
             members, met = per_member(members, hparams, it, rebuild)
             return (members, it + 1), met
 
-        (members, it), metrics = jax.lax.scan(body, (state.members, state.iteration), None,
-                                              length=cfg.iters_per_chunk)
+        with self.precision():
+            (members, it), metrics = jax.lax.scan(body, (state.members, state.iteration), None,
+                                                  length=cfg.iters_per_chunk)
         env_steps = state.env_steps + cfg.iters_per_chunk * self.sizes["steps_per_iter"]
         metrics["env_steps"] = (state.env_steps + self.sizes["steps_per_iter"]
                                 * (jnp.arange(cfg.iters_per_chunk, dtype=jnp.int32) + 1))

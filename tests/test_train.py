@@ -12,6 +12,7 @@ Validation tests stub out ``make_train``: they prove that the error comes before
 built or compiled.
 """
 
+import collections
 import dataclasses
 import json
 import math
@@ -416,7 +417,56 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(update_schedule="fast"), "update_schedule", "fast"),
     (dict(fuse_critics="yes"), "fuse_critics", "yes"),
     (dict(early_resample=2.0), "early_resample", "2.0"),
+    (dict(matmul_precision="fp8"), "matmul_precision", "fp8"),
 ]
+
+
+def _dot_precisions(jaxpr):
+    """The ``precision`` of every dot_general / conv in a jaxpr and all its sub-jaxprs."""
+    from jax.extend import core as jcore
+    out = []
+
+    def subs(v):
+        if isinstance(v, jcore.ClosedJaxpr):
+            yield v.jaxpr
+        elif isinstance(v, jcore.Jaxpr):
+            yield v
+        elif isinstance(v, (tuple, list)):
+            for x in v:
+                yield from subs(x)
+
+    def walk(j):
+        for eqn in j.eqns:
+            if eqn.primitive.name in ("dot_general", "conv_general_dilated"):
+                out.append(str(eqn.params["precision"]))
+            for v in eqn.params.values():
+                for sub in subs(v):
+                    walk(sub)
+
+    walk(jaxpr.jaxpr)
+    return out
+
+
+def test_matmul_precision_reaches_every_matmul_of_a_chunk(trainer):
+    """``matmul_precision: bf16``: every matmul traced in a training chunk (agent, graph
+    critic, VQ-VAE, distances) carries XLA's BF16_BF16_F32 algorithm, except the KDE's, which
+    asks for HIGHEST itself; the default leaves every other one to JAX."""
+    from cqm_jax.trainer import hparams_from_config
+
+    state = jax.eval_shape(trainer.init, jax.random.key(0))
+    hp = {k: jax.numpy.broadcast_to(v, (trainer.n_members,))
+          for k, v in hparams_from_config(trainer.cfg).items()}
+    found = {}
+    for name in ("default", "bf16"):
+        tr = dataclasses.replace(trainer, cfg=trainer.cfg.replace(matmul_precision=name))
+        found[name] = collections.Counter(
+            _dot_precisions(jax.make_jaxpr(tr.train_chunk)(state, hp)))
+    kde = {p for p in found["default"] if "HIGHEST" in p}
+    assert kde and sum(found["default"].values()) > 50, found["default"]
+    assert "BF16_BF16_F32" not in found["default"], found["default"]
+    assert set(found["bf16"]) == {"BF16_BF16_F32"} | kde, found["bf16"]
+    assert found["bf16"]["BF16_BF16_F32"] == sum(
+        n for p, n in found["default"].items() if p not in kde)
 
 
 @pytest.mark.parametrize("override,field,value", BAD, ids=[b[1] + "=" + b[2] for b in BAD])

@@ -14,7 +14,8 @@ def save_results(path: str | None, rows: list[dict], **extra) -> None:
     import jax
     meta = dict(device=str(jax.devices()[0].device_kind), jax=jax.__version__,
                 python=platform.python_version(), date=time.strftime("%Y-%m-%d"),
-                command=" ".join(sys.argv), cpu_count=os.cpu_count(), **extra)
+                command=" ".join(sys.argv), cpu_count=os.cpu_count(),
+                xla_flags=os.environ.get("XLA_FLAGS", ""), **extra)
     if path:
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         with open(path, "w") as f:

@@ -30,7 +30,8 @@ TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
 SWITCHES = ("curriculum", "use_graph", "planning", "goal_convergence")
 # matmul_precision -> the dot algorithm set around the trainer's tracing (None: JAX's default)
-MATMUL_PRECISIONS = {"default": None, "bf16": "BF16_BF16_F32", "f32": "F32_F32_F32"}
+MATMUL_PRECISIONS = {"default": None, "bf16": "BF16_BF16_F32", "tf32": "TF32_TF32_F32",
+                     "f32": "F32_F32_F32"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,9 +66,12 @@ class Config:
     # batched matmuls were slower: 61 vs 48 ms per PointNMaze update on 2 cores); "on" | "off"
     fuse_critics: str = "auto"
     # matmul and conv precision of every network inside the trainer (ours; static). "default":
-    # JAX's (TF32 tensor cores on H100/H200, float32 on CPUs); "bf16": bfloat16 inputs with
-    # float32 accumulation (XLA's BF16_BF16_F32 dot algorithm, the fastest on tensor cores);
-    # "f32": true float32 (F32_F32_F32). The KDE's kernel matrix keeps HIGHEST whatever this is.
+    # JAX's choice; "bf16": bfloat16 inputs with float32 accumulation (XLA's BF16_BF16_F32 dot
+    # algorithm); "tf32": TF32 tensor cores (TF32_TF32_F32; GPUs only, XLA's CPU backend has
+    # no such algorithm); "f32": true float32 (F32_F32_F32). The KDE's kernel matrix keeps
+    # HIGHEST whatever this is. Why: by our count (~3.5 GFLOP an update) a bare TD3 update at
+    # 16 seeds ran near the H100's float32 non-tensor-core peak (../shared/STACK.md), so
+    # default matmuls there look like float32; tensor cores are the lever for 16 seeds.
     matmul_precision: str = "default"
     # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)
     encoder_features: int = 50
@@ -289,6 +293,10 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(cfg.fuse_critics in ("auto", "on", "off"), "fuse_critics", "must be 'auto', 'on' or 'off'")
     need(cfg.matmul_precision in MATMUL_PRECISIONS, "matmul_precision",
          f"must be one of {sorted(MATMUL_PRECISIONS)}")
+    if cfg.matmul_precision == "tf32":
+        import jax  # only the backend's name: nothing is traced
+        need(jax.default_backend() != "cpu", "matmul_precision",
+             "'tf32' needs a GPU (XLA's CPU backend has no TF32 dot algorithm); use 'default'")
     need(cfg.update_schedule in ("unrolled", "cond"), "update_schedule",
          "must be 'unrolled' or 'cond'")
     need(len(cfg.hidden) > 0 and all(h > 0 for h in cfg.hidden), "hidden", "needs positive sizes")

@@ -64,7 +64,7 @@ FIELD_HELP = {
     "vq_lr": "VQ-VAE learning rate",
     "update_schedule": "unrolled (actor step fixed at trace time) or cond (lax.cond per update)",
     "fuse_critics": "state envs: agent + graph critic TD steps as one vmap (same updates): auto (GPU on, CPU off), on, off",
-    "matmul_precision": "networks' matmuls/convs: default (JAX's: TF32 on H100/H200), bf16 (bf16 in, f32 accumulate), f32 (true float32); ours",
+    "matmul_precision": "networks' matmuls/convs: default (JAX's), bf16 (bf16 in, f32 accumulate), tf32 (GPU only), f32 (true float32); ours",
     "max_nodes": "landmark graph capacity (paper 300)",
     "max_waypoints": "waypoint slots per plan (goal included)",
     "graph_every": "M: iterations between alpha refits / graph rebuilds",

@@ -418,6 +418,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(fuse_critics="yes"), "fuse_critics", "yes"),
     (dict(early_resample=2.0), "early_resample", "2.0"),
     (dict(matmul_precision="fp8"), "matmul_precision", "fp8"),
+    (dict(matmul_precision="tf32"), "matmul_precision", "tf32"),  # the tests run on a CPU
 ]
 
 
@@ -448,25 +449,26 @@ def _dot_precisions(jaxpr):
 
 
 def test_matmul_precision_reaches_every_matmul_of_a_chunk(trainer):
-    """``matmul_precision: bf16``: every matmul traced in a training chunk (agent, graph
-    critic, VQ-VAE, distances) carries XLA's BF16_BF16_F32 algorithm, except the KDE's, which
-    asks for HIGHEST itself; the default leaves every other one to JAX."""
+    """``matmul_precision: bf16`` (``tf32``): every matmul traced in a training chunk (agent,
+    graph critic, VQ-VAE, distances) carries XLA's BF16_BF16_F32 (TF32_TF32_F32) algorithm,
+    except the KDE's, which asks for HIGHEST itself; the default leaves them to JAX."""
     from cqm_jax.trainer import hparams_from_config
 
     state = jax.eval_shape(trainer.init, jax.random.key(0))
     hp = {k: jax.numpy.broadcast_to(v, (trainer.n_members,))
           for k, v in hparams_from_config(trainer.cfg).items()}
     found = {}
-    for name in ("default", "bf16"):
+    for name in ("default", "bf16", "tf32"):  # tf32 is only traced here: CPUs cannot run it
         tr = dataclasses.replace(trainer, cfg=trainer.cfg.replace(matmul_precision=name))
         found[name] = collections.Counter(
             _dot_precisions(jax.make_jaxpr(tr.train_chunk)(state, hp)))
     kde = {p for p in found["default"] if "HIGHEST" in p}
     assert kde and sum(found["default"].values()) > 50, found["default"]
     assert "BF16_BF16_F32" not in found["default"], found["default"]
-    assert set(found["bf16"]) == {"BF16_BF16_F32"} | kde, found["bf16"]
-    assert found["bf16"]["BF16_BF16_F32"] == sum(
-        n for p, n in found["default"].items() if p not in kde)
+    networks = sum(n for p, n in found["default"].items() if p not in kde)
+    for name, algo in (("bf16", "BF16_BF16_F32"), ("tf32", "TF32_TF32_F32")):
+        assert set(found[name]) == {algo} | kde, found[name]
+        assert found[name][algo] == networks, found[name]
 
 
 @pytest.mark.parametrize("override,field,value", BAD, ids=[b[1] + "=" + b[2] for b in BAD])

@@ -12,6 +12,13 @@ top-k ringed, picks sized by their share, the planned waypoints to the final goa
 table. State envs: a node's x-y is its observation's first two entries; image envs (-Viz):
 the graph is over the landmark images' embeddings and a node's x-y is that of the stored
 landmark's state (the plan's waypoints likewise, then the final goal's state).
+
+Critic calibration (state envs): probe observations at the cell centres of a shortest path
+from the start cell to the first goal cell (``maze.shortest_cell_path``; cell k lies
+``k * scale`` along it), each the start observation with its x-y moved there (heading and
+velocities kept). ``probe_d`` is TemporalDist(start -> probe) from the graph critic: the point
+moves at most 1 per step, so a calibrated critic reads at least about the path length (plus
+turning), and a critic that reads much less is optimistic. For image envs the probes are empty.
 """
 
 from __future__ import annotations
@@ -24,6 +31,16 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+
+def path_probes_xy(spec):
+    """(P, 2) x-y of the cell centres along a shortest start -> first-goal path, the start
+    cell left out, and (P,) their distance along the path."""
+    from envs_mjx import maze as maze_lib
+
+    cells = maze_lib.shortest_cell_path(spec)[1:]
+    xy = np.array([spec.cell_center(i, j) for i, j in cells], np.float32).reshape(-1, 2)
+    return xy, spec.scale * np.arange(1, len(cells) + 1, dtype=np.float32)
 
 
 def inspect_member(trainer, m, hp, key, n_picks: int = 4000):
@@ -39,6 +56,7 @@ def inspect_member(trainer, m, hp, key, n_picks: int = 4000):
 
     cfg, env, agent = trainer.cfg, trainer.env, trainer.agent
     g = m.graph
+    probe_d = jnp.zeros((0,), jnp.float32)
     if trainer.image:
         graph, dist = trainer._embedded(m)
         s0 = env.reset(key)  # with the final goal's image and state
@@ -52,6 +70,9 @@ def inspect_member(trainer, m, hp, key, n_picks: int = 4000):
         start, goal = env.reset(key).obs, jnp.asarray(env.final_goals[0], jnp.float32)
         node_states = g.nodes
         waypoint_states = lambda plan: plan.waypoints
+        probe_xy = jnp.asarray(path_probes_xy(env.spec)[0])
+        probes = jnp.broadcast_to(start, (probe_xy.shape[0],) + start.shape).at[:, :2].set(probe_xy)
+        probe_d = dist(start[None], probes)
     d_start = graph_lib.geodesic_from_start(graph, start, dist, hp["use_graph"])
     eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
     pick = jax.vmap(lambda k: curr_lib.sample_curriculum_goal(
@@ -64,7 +85,8 @@ def inspect_member(trainer, m, hp, key, n_picks: int = 4000):
             "plan_xy": env.xy(waypoint_states(plan)), "plan_count": plan.count,
             "plan_reachable": plan.reachable, "plan_length": plan.geodesic_length,
             "d_direct_start_final": dist(start, goal), "alpha": m.alpha, "kl": m.kl,
-            "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final}
+            "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final,
+            "probe_d": probe_d}
 
 
 def main():
@@ -96,6 +118,7 @@ def main():
                         env_steps=int(state.env_steps), **out)
 
     rows = []
+    probe_len = [] if trainer.image else path_probes_xy(env.spec)[1].tolist()
     fxy = np.asarray(env.xy(env.final_goals))
     for i, lab in enumerate(labels):
         mask = out["node_mask"][i]
@@ -110,7 +133,9 @@ def main():
                      "picks_dist_to_final": float(np.sum(share * to_final)),
                      "plan_reachable": bool(out["plan_reachable"][i]),
                      "plan_waypoints": int(out["plan_count"][i]),
-                     "alpha": float(out["alpha"][i]), "kl": float(out["kl"][i])})
+                     "alpha": float(out["alpha"][i]), "kl": float(out["kl"][i]),
+                     "probe_path_length": probe_len,
+                     "probe_d": [round(float(v), 2) for v in out["probe_d"][i]]})
     with open(os.path.join(out_dir, "diag.json"), "w") as fh:
         json.dump({"env_steps": int(state.env_steps), "chunk": prog.get("chunk"), "rows": rows},
                   fh, indent=1)
@@ -155,6 +180,11 @@ def main():
               f"{row['max_geodesic']:6.1f} {row['nearest_node_to_final']:10.2f} "
               f"{row['picks_dist_to_final']:14.2f} {str(row['plan_reachable']):>7} "
               f"{row['plan_waypoints']:3d} {row['alpha']:.3f} {row['kl']:.1f}")
+    if probe_len:
+        print("TemporalDist(start -> path cell) against path length "
+              + " ".join(f"{v:g}" for v in probe_len))
+        for row in rows:
+            print(f"{row['member']:>28} " + " ".join(f"{v:5.1f}" for v in row["probe_d"]))
 
 
 if __name__ == "__main__":

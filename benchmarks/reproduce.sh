@@ -19,7 +19,7 @@ rm -rf "$run"; mkdir -p "$out"
 cd "$here"
 python3 -m cqm_jax.train --preset "$preset" --seeds "$seeds" --run-dir "$run" \
   --time-limit "$limit" --no-progress "$@" 2>&1 | grep -v "import warp\|import mujoco_warp"
-python3 benchmarks/inspect_run.py "$run" --out "$run" 2>&1 | grep -v "import warp\|import mujoco_warp" | tail -12
+python3 benchmarks/inspect_run.py "$run" --out "$run" 2>&1 | grep -v "import warp\|import mujoco_warp" | tail -40
 for f in metrics.jsonl config.json summary.json curves.png diag.json diag.png; do
   [ -f "$run/$f" ] && cp "$run/$f" "$out/"
 done

@@ -155,24 +155,42 @@ def parse_grid(grid: Sequence[str], scale: float = 4.0) -> MazeSpec:
     return MazeSpec(grid=grid, scale=float(scale), start_cell=starts[0], goal_cells=goals)
 
 
-def _reachable(grid: Sequence[str], start: tuple[int, int]) -> list[list[bool]]:
-    """Breadth-first search over free cells, 4-connected."""
+def _bfs_parents(grid: Sequence[str], start: tuple[int, int]) -> dict:
+    """Breadth-first search over free cells, 4-connected: {reached cell: its parent}."""
     rows, cols = len(grid), len(grid[0])
-    seen = [[False] * cols for _ in range(rows)]
-    seen[start[0]][start[1]] = True
+    parent = {start: None}
     queue = collections.deque([start])
     while queue:
         i, j = queue.popleft()
         for a, b in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)):
-            if 0 <= a < rows and 0 <= b < cols and not seen[a][b] and grid[a][b] != WALL:
-                seen[a][b] = True
+            if 0 <= a < rows and 0 <= b < cols and (a, b) not in parent and grid[a][b] != WALL:
+                parent[(a, b)] = (i, j)
                 queue.append((a, b))
-    return seen
+    return parent
+
+
+def _reachable(grid: Sequence[str], start: tuple[int, int]) -> list[list[bool]]:
+    parent = _bfs_parents(grid, start)
+    return [[(i, j) in parent for j in range(len(grid[0]))] for i in range(len(grid))]
 
 
 def reachable_cells(spec: MazeSpec) -> np.ndarray:
     """(rows, cols) bool: free cells reachable from the start."""
     return np.array(_reachable(spec.grid, spec.start_cell), dtype=bool)
+
+
+def shortest_cell_path(spec: MazeSpec, goal_cell: tuple[int, int] | None = None):
+    """The cells of a shortest 4-connected path from the start cell to ``goal_cell`` (default:
+    the first goal cell), both ends included: ``[(row, col), ...]``. Consecutive cell centres
+    are ``scale`` apart, so the k-th cell lies ``k * scale`` along the path."""
+    goal = tuple(goal_cell) if goal_cell is not None else spec.goal_cells[0]
+    parent = _bfs_parents(spec.grid, spec.start_cell)
+    if goal not in parent:
+        raise ValueError(f"goal_cell: {goal} is not reachable from the start {spec.start_cell}")
+    path = [goal]
+    while parent[path[-1]] is not None:
+        path.append(parent[path[-1]])
+    return path[::-1]
 
 
 def wall_segments(spec: MazeSpec, radius: float = 0.4) -> np.ndarray:

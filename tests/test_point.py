@@ -167,6 +167,19 @@ def test_maps_match_spec(name):
     assert sum(n.startswith("wall_") for n in names) == len(env.spec.wall_cells())
 
 
+def test_shortest_cell_path():
+    spec = envs_mjx.make("PointNMaze").spec  # BBBBB BR..B BBB.B BG..B BBBBB
+    assert maze_lib.shortest_cell_path(spec) == [(1, 1), (1, 2), (1, 3), (2, 3), (3, 3), (3, 2),
+                                                 (3, 1)]
+    spiral = envs_mjx.make("PointSpiralMaze").spec
+    path = maze_lib.shortest_cell_path(spiral)
+    assert path[0] == spiral.start_cell and path[-1] == spiral.goal_cells[0]
+    assert all(abs(a - c) + abs(b - d) == 1 for (a, b), (c, d) in zip(path, path[1:]))
+    assert all(spiral.free[i, j] for i, j in path) and len(set(path)) == len(path)
+    with pytest.raises(ValueError, match="goal_cell"):
+        maze_lib.shortest_cell_path(spec, (0, 0))  # a wall cell: never reached
+
+
 @pytest.mark.parametrize("name", POINT_ENVS)
 def test_jit_vmap_smoke_traces_once(name):
     chex.clear_trace_counter()

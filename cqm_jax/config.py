@@ -24,7 +24,7 @@ CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file
 TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "policy_noise",
           "noise_clip", "action_l2", "sac_alpha_lr", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
           "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only", "early_resample",
-          "curriculum", "use_graph", "planning", "goal_convergence")
+          "waypoint_radius", "curriculum", "use_graph", "planning", "goal_convergence")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
@@ -100,6 +100,9 @@ class Config:
     # --- graph and curriculum
     max_nodes: int = 300
     max_waypoints: int = 32
+    # SPEC step 3: the agent moves on to the next waypoint when its x-y is within this of the
+    # waypoint's, whatever the env's success radius (1.0 for the ant mazes). Traced.
+    waypoint_radius: float = 0.5
     graph_every: int = 5  # M: iterations (= episodes of each env) between graph rebuilds
     top_k: int = 20
     cutoff: float = 10.0
@@ -315,6 +318,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     for f in ("expl_noise", "policy_noise", "noise_clip", "action_l2", "goal_noise", "kappa", "eta_eps"):
         need(getattr(cfg, f) >= 0, f, "must be >= 0")
     need(cfg.cutoff > 0, "cutoff", "must be positive")
+    need(cfg.waypoint_radius > 0, "waypoint_radius", "must be positive")
     need(cfg.max_nodes <= 300 or cfg.landmarks == "replay", "max_nodes",
          "is capped at 300 (paper), raise it only with landmarks=replay")
     need(cfg.top_k <= cfg.max_nodes, "top_k", f"must not exceed max_nodes={cfg.max_nodes}")

@@ -69,7 +69,7 @@ FIELD_HELP = {
     "max_waypoints": "waypoint slots per plan (goal included)",
     "graph_every": "M: iterations between alpha refits / graph rebuilds",
     "top_k": "curriculum: top-k landmarks by geodesic distance (ours: 20)",
-    "cutoff": "edge cutoff in temporal-distance steps", "goal_noise": "x-y noise on curriculum goals",
+    "waypoint_radius": "x-y distance at which a waypoint counts as reached (SPEC 0.5)", "cutoff": "edge cutoff in temporal-distance steps", "goal_noise": "x-y noise on curriculum goals",
     "eta_eps": "uncertainty eps in 1/(mu + eps)", "beta": "alpha offset beta (Eq. 6)",
     "kappa": "alpha slope kappa (Eq. 6)", "kde_bandwidth": "KDE bandwidth (z-normalised)",
     "kde_samples": "achieved samples (and final-goal examples) in the KDE",

@@ -242,6 +242,13 @@ class Trainer:
         """``n`` (default ``num_envs``) reset envs with final goals drawn by the env."""
         return jax.vmap(self.env.reset)(jax.random.split(key, n or self.cfg.num_envs))
 
+    def waypoint_reached(self, obs, waypoint, hp):
+        """SPEC step 3: a waypoint is reached when the x-y parts lie within
+        ``hp["waypoint_radius"]`` (0.5), whatever the env's success radius (1.0 for the ant
+        mazes); batched. Image envs pass the states."""
+        d = jnp.linalg.norm(self.env.xy(obs) - self.env.xy(waypoint), axis=-1)
+        return d <= hp["waypoint_radius"]
+
     def _rollout(self, m: MemberState, key, hp, state0, random_phase, explore):
         """Steps 2-3: plan from each env's o_0 to its goal (``state0.goal``), follow waypoints.
 
@@ -259,11 +266,12 @@ class Trainer:
         plan = plan.replace(budgets=plan.budgets + 1.0)
         advance = jax.vmap(wp_lib.advance_waypoint, (0, 0, 0, None))
 
+        reached = lambda o, w: self.waypoint_reached(o, w, hp)
         def goal_fn(wp, obs, _task_goal, _t):
             if not self.image:
-                return advance(wp, obs, plan, env.goal_reached)
+                return advance(wp, obs, plan, reached)
             # images: the waypoint test reads the states, the policy the waypoint images
-            wp, _ = advance(wp, obs, plan.replace(waypoints=wp_states), env.goal_reached)
+            wp, _ = advance(wp, obs, plan.replace(waypoints=wp_states), reached)
             return wp, plan.waypoints[jnp.arange(n), wp.index]
 
         wp0 = jax.vmap(lambda _: wp_lib.init_waypoints())(jnp.arange(n))

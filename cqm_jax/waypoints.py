@@ -34,7 +34,7 @@ def advance_waypoint(wp_state: WaypointState, achieved_obs: jax.Array, plan: Pla
 
     Call with the observation ``o_t`` before choosing ``a_t``; act on
     ``pi(o_t, current_goal_obs)``. The entry advances when ``index < count - 1`` and
-    (``goal_reached_fn(o_t, w_index)`` (the env's test: x-y within the success radius) or
+    (``goal_reached_fn(o_t, w_index)`` (the trainer's: x-y within ``waypoint_radius``) or
     ``steps_on_current >= budgets[index]``, i.e. it already had its budget of steps). The
     returned state counts the step about to be taken.
     """

@@ -309,6 +309,25 @@ def test_early_resample_redraws_only_the_unused_codes(trainer):
     assert float(np.sum(np.asarray(out[1.0].usage))) == 0.0
 
 
+def test_waypoint_test_uses_waypoint_radius_not_success_radius():
+    """SPEC step 3: waypoints count as reached within 0.5 in x-y, also in the ant mazes whose
+    success radius is 1.0 (until session 5 the trainer used the env's success test)."""
+    from cqm_jax.trainer import hparams_from_config
+
+    cfg = config_lib.load_preset("AntUMaze")
+    env = envs_mjx.make(cfg.env)
+    tr = make_train(cfg, env)  # builds only: nothing here compiles a chunk
+    o = np.zeros((3, env.observation_size), np.float32)
+    w = o.copy()
+    w[:, 0] = [0.4, 0.7, 1.2]
+    hp = hparams_from_config(cfg)
+    assert env.goal_radius == 1.0 and cfg.waypoint_radius == 0.5
+    np.testing.assert_array_equal(np.asarray(tr.waypoint_reached(o, w, hp)), [True, False, False])
+    np.testing.assert_array_equal(np.asarray(env.goal_reached(o, w)), [True, True, False])
+    hp["waypoint_radius"] = jax.numpy.float32(1.0)  # traced: a sweep may change it
+    np.testing.assert_array_equal(np.asarray(tr.waypoint_reached(o, w, hp)), [True, True, False])
+
+
 def test_ablation_switches_read_and_validated():
     """The four switches are traced floats: YAML/CLI true/false/yes/no/on/off and 0/1 read as
     1.0/0.0, anything else is refused naming the field and the value."""
@@ -418,6 +437,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(fuse_critics="yes"), "fuse_critics", "yes"),
     (dict(early_resample=2.0), "early_resample", "2.0"),
     (dict(matmul_precision="fp8"), "matmul_precision", "fp8"),
+    (dict(waypoint_radius=0.0), "waypoint_radius", "0.0"),
     (dict(matmul_precision="tf32"), "matmul_precision", "tf32"),  # the tests run on a CPU
 ]
 

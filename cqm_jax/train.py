@@ -240,20 +240,32 @@ def steps_to_success(rows: list[dict], n_members: int, level: float = 0.9,
     iteration more. ``eval_at_start=False`` is for runs before 2026-12-13 (their
     ``config.json`` has no ``eval_at``), which evaluated after the iteration's updates: there
     the row's own ``env_steps`` is the count. Both give the same count for the same agent.
+
+    Rows that carry ``wall_s`` (``run`` adds it, for the rows of its own process, to the rows
+    it hands here; metrics.jsonl does not keep it) also give ``wall_s_to_success_{level}`` and
+    ``wall_s_to_mean_success_{level}``: the ``wall_s`` of the row whose evaluation crossed,
+    i.e. seconds since ``run`` began (build and compile included) when the run had that
+    evaluation, an upper bound on when that agent existed; None for rows without it (before
+    a resume).
     """
-    per = [None] * n_members
-    mean = None
+    per, per_wall = [None] * n_members, [None] * n_members
+    mean = mean_wall = None
     trained_on = 0  # env steps collected before the row's iteration
     for r in rows:
         vals = r.get("success_any")
+        steps = trained_on if eval_at_start else int(r["env_steps"])
         if vals is not None:
             for i, v in enumerate(vals):
                 if per[i] is None and v >= level:
-                    per[i] = trained_on if eval_at_start else int(r["env_steps"])
+                    per[i], per_wall[i] = steps, r.get("wall_s")
             if mean is None and sum(vals) / len(vals) >= level:
-                mean = trained_on if eval_at_start else int(r["env_steps"])
+                mean, mean_wall = steps, r.get("wall_s")
         trained_on = int(r["env_steps"])
-    return {f"env_steps_to_success_{level}": per, f"env_steps_to_mean_success_{level}": mean}
+    out = {f"env_steps_to_success_{level}": per, f"env_steps_to_mean_success_{level}": mean}
+    if any("wall_s" in r for r in rows):
+        out[f"wall_s_to_success_{level}"] = per_wall
+        out[f"wall_s_to_mean_success_{level}"] = mean_wall
+    return out
 
 
 def make_env(cfg: Config):
@@ -343,6 +355,9 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
                    unit="step", unit_scale=True, dynamic_ncols=True, file=sys.stdout)
     interrupt = _Interrupt()
     run_s, chunk = 0.0, start - 1  # chunk: the last one done (none yet)
+    # env_steps -> seconds since run() began, for this process's rows; kept out of
+    # metrics.jsonl so that the metrics of a run and of its exact resume stay equal
+    wall = {}
     last_chunk = sizes["n_chunks"] if max_chunks is None else min(sizes["n_chunks"], start + max_chunks)
     try:
         for chunk in range(start, last_chunk):
@@ -352,6 +367,8 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
             dt = time.perf_counter() - t
             run_s += dt
             rows = _rows_of(dict(met), labels)
+            for k, r in enumerate(rows):  # seconds since run() began, interpolated in the chunk
+                wall[r["env_steps"]] = round(t - t0 + dt * (k + 1) / len(rows), 2)
             rows_all += rows
             with open(metrics_path, "a") as f:
                 for r in rows:
@@ -395,10 +412,15 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
     summary = {"compile_s": compile_s, "run_s": run_s, "chunks_done": chunk + 1 - start,
                "env_steps": final.get("env_steps", 0), "members": labels,
                "success_any": final.get("success_any"), "interrupted": interrupt.flag,
-               **steps_to_success(rows_all, len(labels))}
+               **steps_to_success([dict(r, wall_s=wall[r["env_steps"]]) if r["env_steps"] in wall
+                                   else r for r in rows_all], len(labels))}
     ckpt.write_json_atomic(os.path.join(run_dir, "summary.json"), summary)
     print(f"[cqm] done: compile {compile_s:.1f}s, run {run_s:.1f}s; final success "
           f"{final.get('success_any')}; outputs in {run_dir}", flush=True)
+    if "wall_s_to_success_0.9" in summary:
+        print(f"[cqm] success >= 0.9 first evaluated at (s since start, per member) "
+              f"{summary['wall_s_to_success_0.9']}, the mean at "
+              f"{summary['wall_s_to_mean_success_0.9']}", flush=True)
     return summary
 
 

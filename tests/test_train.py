@@ -110,6 +110,9 @@ def test_tiny_run_end_to_end(run_a, env):
     assert summary["chunks_done"] == 2 and not summary["interrupted"]
     assert summary["members"] == LABELS
     assert summary["env_steps"] == CFG.iters_per_chunk * 2 * sizes["steps_per_iter"]
+    # seconds since run() began at each member's crossing (None: never); after the compile
+    assert len(summary["wall_s_to_success_0.9"]) == len(LABELS)
+    assert all(w is None or w > summary["compile_s"] for w in summary["wall_s_to_success_0.9"])
 
     rows = [json.loads(line) for line in metrics_lines(run_dir)]
     assert len(rows) == sizes["n_chunks"] * CFG.iters_per_chunk
@@ -672,3 +675,9 @@ def test_steps_to_success_reads_first_crossings():
     # runs that evaluated after the iteration's updates count the row's own env steps
     old = train.steps_to_success(rows, 2, eval_at_start=False)
     assert old == {"env_steps_to_success_0.9": [300, 100], "env_steps_to_mean_success_0.9": 300}
+    # rows with wall_s (since session 5): the wall time of the crossing row
+    timed = [dict(r, wall_s=10.0 * (k + 1)) for k, r in enumerate(rows)]
+    out = train.steps_to_success(timed, 2)
+    assert out["env_steps_to_success_0.9"] == [200, 0]
+    assert out["wall_s_to_success_0.9"] == [30.0, 10.0]
+    assert out["wall_s_to_mean_success_0.9"] == 30.0

@@ -43,11 +43,12 @@ def path_probes_xy(spec):
     return xy, spec.scale * np.arange(1, len(cells) + 1, dtype=np.float32)
 
 
-def inspect_member(trainer, m, hp, key, n_picks: int = 4000):
+def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     """What Eq. 5 and the planner see for one member from a fresh start. State envs: on the
-    graph of observations, to the first final goal. Image envs: on the embedded landmark graph
+    graph of observations, to the first final goal, and TemporalDist(start -> probe) for the
+    (P, 2) ``probe_xy`` (``path_probes_xy``). Image envs: on the embedded landmark graph
     (as ``Trainer._choose_goals_image`` / ``_plan_image`` do), to the reset's final goal, x-y
-    from the landmarks' states."""
+    from the landmarks' states; no probes."""
     import jax
     import jax.numpy as jnp
 
@@ -70,7 +71,7 @@ def inspect_member(trainer, m, hp, key, n_picks: int = 4000):
         start, goal = env.reset(key).obs, jnp.asarray(env.final_goals[0], jnp.float32)
         node_states = g.nodes
         waypoint_states = lambda plan: plan.waypoints
-        probe_xy = jnp.asarray(path_probes_xy(env.spec)[0])
+        probe_xy = jnp.asarray(probe_xy)
         probes = jnp.broadcast_to(start, (probe_xy.shape[0],) + start.shape).at[:, :2].set(probe_xy)
         probe_d = dist(start[None], probes)
     d_start = graph_lib.geodesic_from_start(graph, start, dist, hp["use_graph"])
@@ -109,8 +110,12 @@ def main():
     key = jax.random.key(cfg.seed)
     state, prog = ckpt.restore(os.path.join(args.run_dir, "checkpoints"),
                                jax.eval_shape(trainer.init, key))
-    f = jax.jit(jax.vmap(lambda m, h: inspect_member(trainer, m, h, jax.random.PRNGKey(7))))
-    out = jax.device_get(f(state.members, hp))
+    probe_xy, probe_len = (np.zeros((0, 2), np.float32), np.zeros((0,), np.float32)) \
+        if trainer.image else path_probes_xy(env.spec)
+    f = jax.jit(jax.vmap(lambda m, h: inspect_member(trainer, m, h, jax.random.PRNGKey(7),
+                                                      probe_xy)))
+    with trainer.precision():  # the critic read at the precision it was trained with
+        out = jax.device_get(f(state.members, hp))
     out = {k: np.asarray(v) for k, v in out.items()}
     out_dir = args.out or args.run_dir
     os.makedirs(out_dir, exist_ok=True)
@@ -118,7 +123,7 @@ def main():
                         env_steps=int(state.env_steps), **out)
 
     rows = []
-    probe_len = [] if trainer.image else path_probes_xy(env.spec)[1].tolist()
+    probe_len = probe_len.tolist()
     fxy = np.asarray(env.xy(env.final_goals))
     for i, lab in enumerate(labels):
         mask = out["node_mask"][i]

@@ -267,6 +267,7 @@ class Trainer:
         advance = jax.vmap(wp_lib.advance_waypoint, (0, 0, 0, None))
 
         reached = lambda o, w: self.waypoint_reached(o, w, hp)
+
         def goal_fn(wp, obs, _task_goal, _t):
             if not self.image:
                 return advance(wp, obs, plan, reached)

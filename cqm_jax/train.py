@@ -441,7 +441,9 @@ def _draw(plots, trainer, state, hp, rows, labels, run_dir):
         if "example_plan" not in _JIT_CACHE or _JIT_CACHE["example_plan"][0] is not trainer:
             _JIT_CACHE["example_plan"] = (trainer, jax.jit(trainer.example_plan))
         key = jax.random.fold_in(jax.random.key(trainer.cfg.seed), rows[-1]["env_steps"])
-        start, wps, count, wp_states = jax.device_get(_JIT_CACHE["example_plan"][1](m0, key, hp0))
+        with trainer.precision():  # the plan as the trainer's own matmuls would make it
+            start, wps, count, wp_states = jax.device_get(
+                _JIT_CACHE["example_plan"][1](m0, key, hp0))
         plots.plot_curriculum_images(
             m.images.last_goal_images, m.last_is_final, start, wps[:int(count)],
             env.xy(wp_states[:int(count)]), os.path.join(run_dir, "curriculum_goals.png"),

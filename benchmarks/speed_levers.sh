@@ -1,30 +1,39 @@
 #!/usr/bin/env bash
-# One device call (~9 min on an H100/H200): the levers on the trainer's wall time that need no
-# learning run, each step with its own timeout so one slow compile cannot eat the call.
-#   1. members 1 and 16, defaults: the cost of 16 vmapped seeds against one, same machine
-#      (issue goal: at most 2x);
-#   2. members 16 with `matmul_precision: bf16` (bf16 inputs, f32 accumulation) and `tf32`
-#      (TF32 tensor cores) against 1.'s 16-member row (JAX's default: at 16 seeds a bare TD3
-#      update ran at about the float32 non-tensor-core peak, ../shared/STACK.md);
-#   3. members 1 with XLA's GPU autotuning off (`--xla_gpu_autotune_level=0`): how much of the
-#      compile time (87-90 s for 4 PointNMaze members) is autotuning, and what it costs to run.
+# The levers on the trainer's wall time that need no learning run, each step with its own
+# timeout so one slow compile cannot eat the call.
+#   default  members DEFAULT_SEEDS (1,16) with the defaults: the cost of 16 vmapped seeds against
+#            one, same machine (issue goal: at most 2x);
+#   bf16     16 members with `matmul_precision: bf16` (bf16 inputs, f32 accumulation);
+#   tf32     16 members with `matmul_precision: tf32` (TF32 tensor cores), both against the
+#            default 16-member row (JAX's default: at 16 seeds a bare TD3 update ran at about the
+#            float32 non-tensor-core peak, ../shared/STACK.md);
+#   noautotune  1 member with XLA's GPU autotuning off (`--xla_gpu_autotune_level=0`): how much
+#            of the compile time is autotuning, and what it costs to run.
 #
 #   bash benchmarks/speed_levers.sh OUT [PRESET]
+#   LEVERS="default tf32" DEFAULT_SEEDS=16 bash benchmarks/speed_levers.sh OUT   # one 10-min call
 #
-# Writes OUT/levers_{default,bf16,tf32,noautotune}.json and prints
-# one table at the end.
+# Measured on an H100 (session 6): a 1-member PointNMaze chunk compiles in 77 s, and a 16-member
+# step (compile, warm-up chunk, timed chunk) needs more than 125 s, so all four levers do not fit
+# one 10-minute call: split them with LEVERS. STEP_TIMEOUT (s, default 250) bounds each step.
+#
+# Writes OUT/levers_{default,bf16,tf32,noautotune}.json and prints one table at the end.
 set -uo pipefail
 out=${1:?out dir}; preset=${2:-PointNMaze}
 here=$(cd "$(dirname "$0")/.." && pwd)
 cd "$here"; mkdir -p "$out"
 quiet() { grep -v "import warp\|import mujoco_warp"; }
-speed=(python3 benchmarks/trainer_speed.py --preset "$preset" --chunks 1 --iters-per-chunk 2)
-timeout 220 "${speed[@]}" --seeds 1,16 --out "$out/levers_default.json" 2>&1 | quiet
-for p in bf16 tf32; do
-  timeout 110 "${speed[@]}" --seeds 16 --set matmul_precision=$p --out "$out/levers_$p.json" 2>&1 | quiet
+levers=${LEVERS:-default bf16 tf32 noautotune}; t=${STEP_TIMEOUT:-250}
+speed=(python3 benchmarks/trainer_speed.py --preset "$preset" --chunks 1 --iters-per-chunk "${ITERS:-1}")
+for lever in $levers; do
+  case $lever in
+    default) timeout "$t" "${speed[@]}" --seeds "${DEFAULT_SEEDS:-1,16}" --out "$out/levers_default.json" 2>&1 | quiet ;;
+    bf16|tf32) timeout "$t" "${speed[@]}" --seeds 16 --set matmul_precision=$lever --out "$out/levers_$lever.json" 2>&1 | quiet ;;
+    noautotune) XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0" timeout "$t" \
+        "${speed[@]}" --seeds 1 --out "$out/levers_noautotune.json" 2>&1 | quiet ;;
+    *) echo "unknown lever '$lever' (LEVERS: default bf16 tf32 noautotune)" >&2; exit 2 ;;
+  esac
 done
-XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0" timeout 90 \
-  "${speed[@]}" --seeds 1 --out "$out/levers_noautotune.json" 2>&1 | quiet
 python3 - "$out" <<'PY'
 import json, os, sys
 out = sys.argv[1]

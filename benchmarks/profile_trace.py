@@ -62,22 +62,141 @@ def device_events(trace: dict) -> tuple[list[dict], str]:
     return host, "host XLA threads (no device process in the trace)"
 
 
-def summarise(events: list[dict], top: int) -> dict:
+_INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?(?P<name>[\w.\-]+) = (?P<rest>.*)$")
+_OPCODE = re.compile(r"(?:^|[\s}\)])(?P<op>[a-z][\w\-]*)\(")
+_TABLE_ROW = re.compile(r"^(\d+) (.*)$")
+
+
+def kernel_key(name: str) -> str:
+    """An HLO instruction name as XLA:GPU names its kernel (``gemm_fusion_dot.261`` ->
+    ``gemm_fusion_dot_261``)."""
+    return re.sub(r"[.\-]", "_", name)
+
+
+def _frame_tables(text: str) -> dict:
+    """The optimized HLO text's FileNames / FunctionNames / FileLocations / StackFrames tables
+    (XLA prints them before the computations), as dicts of id -> row."""
+    tables, current = {}, None
+    for line in text.splitlines():
+        if line in ("FileNames", "FunctionNames", "FileLocations", "StackFrames"):
+            current = tables.setdefault(line, {})
+            continue
+        if current is None:
+            continue
+        m = _TABLE_ROW.match(line)
+        if not m:
+            current = None if not line.strip() else current
+            continue
+        body = m.group(2)
+        if body.startswith("{"):
+            current[int(m.group(1))] = dict(re.findall(r"(\w+)=(\d+)", body))
+        else:
+            current[int(m.group(1))] = body.strip('"')
+    return tables
+
+
+def _source_of(frame_id: int, tables: dict, prefer: str) -> str:
+    """``file:line (function)`` of the innermost two stack frames whose file contains
+    ``prefer``, innermost first (else the innermost frame); "" when the tables lack the frame."""
+    frames, locs = tables.get("StackFrames", {}), tables.get("FileLocations", {})
+    files, funcs = tables.get("FileNames", {}), tables.get("FunctionNames", {})
+    chain, seen = [], set()
+    while frame_id in frames and frame_id not in seen:
+        seen.add(frame_id)
+        loc = locs.get(int(frames[frame_id].get("file_location_id", -1)))
+        if loc:
+            path = files.get(int(loc.get("file_name_id", -1)), "?")
+            path = path[path.rindex(prefer):] if prefer and prefer in path else path
+            chain.append("%s:%s (%s)" % (path,
+                                        loc.get("line", "?"),
+                                        funcs.get(int(loc.get("function_name_id", -1)), "?")))
+        parent = int(frames[frame_id].get("parent_frame_id", 0))
+        frame_id = parent if parent != frame_id else -1
+    ours = [c for c in chain if prefer and prefer in c]
+    return " <- ".join(ours[:2]) if ours else (chain[0] if chain else "")
+
+
+def hlo_index(text: str, prefer: str = "cqm_jax") -> dict:
+    """What each instruction of an optimized HLO module (``compiled.as_text()``) is, keyed by
+    its kernel name (``kernel_key``): opcode, result shape, the jax op_name of its metadata and
+    its source (the innermost two frames in files whose path contains ``prefer``, from XLA's
+    stack-frame tables, or the older source_file/source_line metadata). A fusion also lists the distinct
+    op_names inside the computation it calls (up to 4)."""
+    tables = _frame_tables(text)
+    comp_ops, index, comp = {}, {}, None
+    for line in text.splitlines():
+        head = re.match(r"^(?:ENTRY\s+)?%?([\w.\-]+) \(.*\{\s*$", line)
+        if head and "=" not in line.split("(")[0]:
+            comp = head.group(1)
+            continue
+        m = _INSTR.match(line)
+        if not m:
+            continue
+        rest = m.group("rest")
+        op = _OPCODE.search(rest)
+        if not op:
+            continue
+        meta = re.search(r'op_name="([^"]*)"', rest)
+        op_name = meta.group(1) if meta else ""
+        if comp is not None and op_name:
+            names = comp_ops.setdefault(comp, [])
+            if op_name not in names:
+                names.append(op_name)
+        frame = re.search(r"stack_frame_id=(\d+)", rest)
+        old = re.search(r'source_file="([^"]*)" source_line=(\d+)', rest)
+        source = (_source_of(int(frame.group(1)), tables, prefer) if frame else
+                  f"{old.group(1)}:{old.group(2)}" if old else "")
+        calls = re.search(r"calls=%?([\w.\-]+)", rest)
+        index[kernel_key(m.group("name"))] = dict(
+            opcode=op.group("op"), shape=rest[:op.start("op")].strip(), op_name=op_name,
+            source=source, calls=calls.group(1) if calls else "")
+    for row in index.values():
+        row["inner_ops"] = comp_ops.get(row.pop("calls"), [])[:4] if row.get("calls") else []
+        row.pop("calls", None)
+    return index
+
+
+def summarise(events: list[dict], top: int, index: dict | None = None) -> dict:
+    """Device time by event name (the ``top`` names), by kind, and, with an ``hlo_index``, by
+    source line of the program: each name is looked up by its kernel name, or by the event's
+    ``hlo_op`` argument where the trace gives one."""
     by_name = collections.defaultdict(lambda: [0, 0.0])
+    hlo_op = {}
     for e in events:
         row = by_name[e["name"]]
         row[0] += 1
         row[1] += float(e["dur"])  # microseconds
+        op = (e.get("args") or {}).get("hlo_op")
+        if op and e["name"] not in hlo_op:
+            hlo_op[e["name"]] = op
     total = sum(v[1] for v in by_name.values()) or 1.0
     rows = sorted(by_name.items(), key=lambda kv: -kv[1][1])
     kinds = collections.defaultdict(float)
     for name, (_, dur) in by_name.items():
         kinds[kind_of(name)] += dur
+
+    def what(name):
+        if not index:
+            return None
+        return index.get(kernel_key(name)) or index.get(kernel_key(hlo_op.get(name, "")))
+
+    top_rows = []
+    for n, (c, d) in rows[:top]:
+        r = dict(name=n, count=c, total_ms=d / 1e3, share=d / total)
+        if what(n):
+            r["hlo"] = what(n)
+        top_rows.append(r)
+    by_source = collections.defaultdict(float)
+    for name, (_, dur) in by_name.items():
+        w = what(name)
+        by_source[(w["source"] or w["op_name"] or "(no source in the HLO metadata)") if w else
+                  "(not in the HLO: library kernel or runtime)"] += dur
     return dict(
-        total_ms=total / 1e3, distinct_names=len(by_name),
-        top=[dict(name=n, count=c, total_ms=d / 1e3, share=d / total) for n, (c, d) in rows[:top]],
+        total_ms=total / 1e3, distinct_names=len(by_name), top=top_rows,
         kinds={k: dict(total_ms=v / 1e3, share=v / total) for k, v in
-               sorted(kinds.items(), key=lambda kv: -kv[1])})
+               sorted(kinds.items(), key=lambda kv: -kv[1])},
+        by_source=[dict(source=k, total_ms=v / 1e3, share=v / total) for k, v in
+                   sorted(by_source.items(), key=lambda kv: -kv[1])][:top] if index else [])
 
 
 def main():
@@ -125,6 +244,7 @@ def main():
         def call():
             return compiled(*fn_args)
     jax.block_until_ready(call())  # warm
+    index = hlo_index(compiled.as_text())
 
     os.makedirs(args.trace_dir, exist_ok=True)
     traces = lambda: set(glob.glob(os.path.join(args.trace_dir, "**", "perfetto_trace.json.gz"),
@@ -140,7 +260,7 @@ def main():
         raise RuntimeError(f"the profiler wrote no perfetto_trace.json.gz under {args.trace_dir}")
     with gzip.open(new[-1]) as f:
         events, source = device_events(json.load(f))
-    summary = summarise(events, args.top)
+    summary = summarise(events, args.top, index)
     per_call = summary["total_ms"] / args.repeats
     print(f"{args.piece}, {n} member(s), {jax.devices()[0].device_kind}: wall {1e3 * wall:.2f} ms "
           f"per call (traced), summed {source} time {per_call:.2f} ms per call; "
@@ -148,14 +268,20 @@ def main():
     print("\n| kind | ms per call | share |\n|---|---:|---:|")
     for k, v in summary["kinds"].items():
         print(f"| {k} | {v['total_ms'] / args.repeats:.3f} | {v['share']:.1%} |")
-    print("\n| name | calls per traced call | ms per call | share |\n|---|---:|---:|---:|")
+    print("\n| name | calls per traced call | ms per call | share | HLO shape, op, source |"
+          "\n|---|---:|---:|---:|---|")
     for r in summary["top"]:
-        print(f"| {r['name'][:90]} | {r['count'] / args.repeats:.0f} | "
-              f"{r['total_ms'] / args.repeats:.3f} | {r['share']:.1%} |")
+        h = r.get("hlo")
+        where = f"{h['shape'][:40]} {h['op_name'].rsplit('/', 1)[-1]} {h['source']}" if h else ""
+        print(f"| {r['name'][:60]} | {r['count'] / args.repeats:.0f} | "
+              f"{r['total_ms'] / args.repeats:.3f} | {r['share']:.1%} | {where} |")
+    print("\n| source (innermost frames in cqm_jax) | ms per call | share |\n|---|---:|---:|")
+    for r in summary["by_source"]:
+        print(f"| {r['source'][:150]} | {r['total_ms'] / args.repeats:.3f} | {r['share']:.1%} |")
     save_results(args.out, summary["top"], preset=args.preset, overrides=overrides,
                  piece=args.piece, members=n, steps=args.steps, repeats=args.repeats,
                  source=source, wall_ms_per_call=1e3 * wall, summed_ms_per_call=per_call,
-                 kinds=summary["kinds"], trace=new[-1])
+                 kinds=summary["kinds"], by_source=summary["by_source"], trace=new[-1])
 
 
 if __name__ == "__main__":

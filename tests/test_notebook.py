@@ -69,3 +69,17 @@ def test_results_notebook_redraws_saved_runs(tmp_path, monkeypatch):
         with open(os.path.join(results, run, "config.json")) as f:
             for member in json.load(f)["members"]:
                 assert f"{run:32} {member:28}" in text, (run, member)
+        summary_path = os.path.join(results, run, "summary.json")
+        if not os.path.exists(summary_path):
+            continue
+        with open(summary_path) as f:
+            summary = json.load(f)
+        # the notebook counts env steps to 0.9 as train.steps_to_success did for summary.json
+        with open(os.path.join(results, run, "config.json")) as f:
+            members = json.load(f)["members"]
+        for member, steps in zip(members, summary.get("env_steps_to_success_0.9") or []):
+            row = next(line for line in text.splitlines()
+                       if line.startswith(f"{run:32} {member:28}"))
+            assert row.split()[3] == str(steps), (run, member, row, steps)
+        if summary.get("wall_s_to_mean_success_0.9") is not None:
+            assert str(summary["wall_s_to_mean_success_0.9"]) in text, run

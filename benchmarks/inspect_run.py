@@ -18,7 +18,10 @@ from the start cell to the first goal cell (``maze.shortest_cell_path``; cell k 
 ``k * scale`` along it), each the start observation with its x-y moved there (heading and
 velocities kept). ``probe_d`` is TemporalDist(start -> probe) from the graph critic: the point
 moves at most 1 per step, so a calibrated critic reads at least about the path length (plus
-turning), and a critic that reads much less is optimistic. For image envs the probes are empty.
+turning), and a critic that reads much less is optimistic. ``probe_d_landmark_start`` is the
+same with the start replaced by psi(phi(o_0)), its decoded code, in start and probes: where the
+two differ, the start's reset velocities (off the graph critic's training pairs) move the
+reading. For image envs the probes are empty.
 """
 
 from __future__ import annotations
@@ -57,7 +60,7 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
 
     cfg, env, agent = trainer.cfg, trainer.env, trainer.agent
     g = m.graph
-    probe_d = jnp.zeros((0,), jnp.float32)
+    probe_d = probe_d_q = jnp.zeros((0,), jnp.float32)
     if trainer.image:
         graph, dist = trainer._embedded(m)
         s0 = env.reset(key)  # with the final goal's image and state
@@ -74,6 +77,11 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
         probe_xy = jnp.asarray(probe_xy)
         probes = jnp.broadcast_to(start, (probe_xy.shape[0],) + start.shape).at[:, :2].set(probe_xy)
         probe_d = dist(start[None], probes)
+        # the same from psi(phi(o_0)), the start's own landmark (heading and velocities of a
+        # decoded code): tells the start's reset velocities apart from the critic's calibration
+        start_q = trainer.vq.reconstruct(m.vq, start)
+        probes_q = jnp.broadcast_to(start_q, probes.shape).at[:, :2].set(probe_xy)
+        probe_d_q = dist(start_q[None], probes_q)
     d_start = graph_lib.geodesic_from_start(graph, start, dist, hp["use_graph"])
     eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
     pick = jax.vmap(lambda k: curr_lib.sample_curriculum_goal(
@@ -87,7 +95,7 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
             "plan_reachable": plan.reachable, "plan_length": plan.geodesic_length,
             "d_direct_start_final": dist(start, goal), "alpha": m.alpha, "kl": m.kl,
             "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final,
-            "probe_d": probe_d}
+            "probe_d": probe_d, "probe_d_landmark_start": probe_d_q}
 
 
 def main():
@@ -140,7 +148,9 @@ def main():
                      "plan_waypoints": int(out["plan_count"][i]),
                      "alpha": float(out["alpha"][i]), "kl": float(out["kl"][i]),
                      "probe_path_length": probe_len,
-                     "probe_d": [round(float(v), 2) for v in out["probe_d"][i]]})
+                     "probe_d": [round(float(v), 2) for v in out["probe_d"][i]],
+                     "probe_d_landmark_start": [round(float(v), 2)
+                                                for v in out["probe_d_landmark_start"][i]]})
     with open(os.path.join(out_dir, "diag.json"), "w") as fh:
         json.dump({"env_steps": int(state.env_steps), "chunk": prog.get("chunk"), "rows": rows},
                   fh, indent=1)
@@ -190,6 +200,10 @@ def main():
               + " ".join(f"{v:g}" for v in probe_len))
         for row in rows:
             print(f"{row['member']:>28} " + " ".join(f"{v:5.1f}" for v in row["probe_d"]))
+        print("the same from psi(phi(o_0)) (the start's landmark: its heading and velocities)")
+        for row in rows:
+            print(f"{row['member']:>28} "
+                  + " ".join(f"{v:5.1f}" for v in row["probe_d_landmark_start"]))
 
 
 if __name__ == "__main__":

@@ -7,6 +7,8 @@
 #   tf32     16 members with `matmul_precision: tf32` (TF32 tensor cores), both against the
 #            default 16-member row (JAX's default: at 16 seeds a bare TD3 update ran at about the
 #            float32 non-tensor-core peak, ../shared/STACK.md);
+#   bf16act  16 members with `activation_dtype: bfloat16` (the hidden layers' activations in
+#            bfloat16: the 16-member program is bound by memory bandwidth, session 6);
 #   noautotune  1 member with XLA's GPU autotuning off (`--xla_gpu_autotune_level=0`): how much
 #            of the compile time is autotuning, and what it costs to run.
 #
@@ -17,21 +19,22 @@
 # step (compile, warm-up chunk, timed chunk) needs more than 125 s, so all four levers do not fit
 # one 10-minute call: split them with LEVERS. STEP_TIMEOUT (s, default 250) bounds each step.
 #
-# Writes OUT/levers_{default,bf16,tf32,noautotune}.json and prints one table at the end.
+# Writes OUT/levers_{default,bf16,tf32,bf16act,noautotune}.json and prints one table at the end.
 set -uo pipefail
 out=${1:?out dir}; preset=${2:-PointNMaze}
 here=$(cd "$(dirname "$0")/.." && pwd)
 cd "$here"; mkdir -p "$out"
 quiet() { grep -v "import warp\|import mujoco_warp"; }
-levers=${LEVERS:-default bf16 tf32 noautotune}; t=${STEP_TIMEOUT:-250}
+levers=${LEVERS:-default bf16act bf16 tf32 noautotune}; t=${STEP_TIMEOUT:-250}
 speed=(python3 benchmarks/trainer_speed.py --preset "$preset" --chunks 1 --iters-per-chunk "${ITERS:-1}")
 for lever in $levers; do
   case $lever in
     default) timeout "$t" "${speed[@]}" --seeds "${DEFAULT_SEEDS:-1,16}" --out "$out/levers_default.json" 2>&1 | quiet ;;
     bf16|tf32) timeout "$t" "${speed[@]}" --seeds 16 --set matmul_precision=$lever --out "$out/levers_$lever.json" 2>&1 | quiet ;;
+    bf16act) timeout "$t" "${speed[@]}" --seeds 16 --set activation_dtype=bfloat16 --out "$out/levers_bf16act.json" 2>&1 | quiet ;;
     noautotune) XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0" timeout "$t" \
         "${speed[@]}" --seeds 1 --out "$out/levers_noautotune.json" 2>&1 | quiet ;;
-    *) echo "unknown lever '$lever' (LEVERS: default bf16 tf32 noautotune)" >&2; exit 2 ;;
+    *) echo "unknown lever '$lever' (LEVERS: default bf16act bf16 tf32 noautotune)" >&2; exit 2 ;;
   esac
 done
 python3 - "$out" <<'PY'
@@ -39,7 +42,7 @@ import json, os, sys
 out = sys.argv[1]
 print("\n| setting | members | compile s | env steps/s total | updates/s per member |")
 print("|---|---:|---:|---:|---:|")
-for name in ("default", "bf16", "tf32", "noautotune"):
+for name in ("default", "bf16act", "bf16", "tf32", "noautotune"):
     path = os.path.join(out, f"levers_{name}.json")
     if not os.path.exists(path):
         print(f"| {name} | (no result) | | | |")

@@ -67,6 +67,8 @@ from cqm_jax.networks import (
 )
 
 AGENT_KINDS = ("td3", "sac")
+# activation_dtype -> the computation dtype of the networks' hidden layers (networks.MLP)
+ACTIVATION_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 _COMMON_HPARAMS = {"actor_lr": 1e-4, "critic_lr": 1e-3, "tau": 0.005}
 _KIND_HPARAMS = {
     "td3": {"expl_noise": 0.1, "random_eps": 0.2, "policy_noise": 0.05, "noise_clip": 0.5,
@@ -528,7 +530,7 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                normalize_obs: bool = True, image_shape: Sequence[int] | None = None,
                encoder_features: int = 50, encoder_filters: int = 32,
                encoder_strides: Sequence[int] = (2, 2, 2, 1),
-               fuse_critics: bool | None = None) -> Agent:
+               fuse_critics: bool | None = None, activation_dtype: str = "float32") -> Agent:
     """Build a TD3 or SAC agent; actor and critics share `hidden` (paper: 3 x 256).
 
     ``image_shape`` (H, W, C): observations are uint8 images of that shape (``obs_size`` must be
@@ -536,7 +538,9 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
     ``fuse_critics`` (vectors only): the agent and graph critics' TD steps run as one vmap over
     the stacked pair (same updates, a third fewer matmuls); False runs them one after the
     other; None (default) fuses unless the default JAX backend is the CPU (there the batched
-    matmuls were slower).
+    matmuls were slower). ``activation_dtype`` ("float32" or "bfloat16"): the computation dtype
+    of the actor's and critics' hidden layers (``networks.MLP``); parameters, optimiser state,
+    output layers, losses and TD targets stay float32.
 
     Raises ValueError naming the field for an unknown kind or a bad size, bound or interval.
     """
@@ -559,11 +563,15 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                          f"{low.shape} and {high.shape}")
     if not np.all(low < high):
         raise ValueError(f"action_low must be < action_high, got {low} and {high}")
+    if activation_dtype not in ACTIVATION_DTYPES:
+        raise ValueError(f"activation_dtype must be one of {sorted(ACTIVATION_DTYPES)}, got "
+                         f"{activation_dtype!r}")
+    dtype = ACTIVATION_DTYPES[activation_dtype]
     if kind == "td3":
-        actor = DeterministicActor(hidden, tuple(low.tolist()), tuple(high.tolist()))
+        actor = DeterministicActor(hidden, tuple(low.tolist()), tuple(high.tolist()), dtype)
     else:
-        actor = TanhGaussianActor(hidden, action_size)
-    critic, features = TwinCritic(hidden), 0
+        actor = TanhGaussianActor(hidden, action_size, dtype)
+    critic, features = TwinCritic(hidden, dtype), 0
     if image_shape is not None:
         image_shape = tuple(int(s) for s in image_shape)
         if len(image_shape) != 3 or int(np.prod(image_shape)) != obs_size:
@@ -576,7 +584,7 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if not strides or any(not isinstance(v, int) or v <= 0 for v in strides):
             raise ValueError(f"encoder_strides must be positive ints, got {strides!r}")
-        critic = EncodedTwinCritic(hidden, encoder_features, encoder_filters, strides)
+        critic = EncodedTwinCritic(hidden, encoder_features, encoder_filters, strides, dtype)
         features, normalize_obs = encoder_features, False
     return Agent(kind=kind, obs_size=obs_size, action_size=action_size, action_low=low,
                  action_high=high, hidden=hidden, gamma=float(gamma), actor_every=actor_every,

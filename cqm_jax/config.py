@@ -69,10 +69,16 @@ class Config:
     # JAX's choice; "bf16": bfloat16 inputs with float32 accumulation (XLA's BF16_BF16_F32 dot
     # algorithm); "tf32": TF32 tensor cores (TF32_TF32_F32; GPUs only, XLA's CPU backend has
     # no such algorithm); "f32": true float32 (F32_F32_F32). The KDE's kernel matrix keeps
-    # HIGHEST whatever this is. Why: by our count (~3.5 GFLOP an update) a bare TD3 update at
-    # 16 seeds ran near the H100's float32 non-tensor-core peak (../shared/STACK.md), so
-    # default matmuls there look like float32; tensor cores are the lever for 16 seeds.
+    # HIGHEST whatever this is. Measured on an H100 (session 6): at 16 members tf32 and bf16
+    # change the trainer's speed by -2 % and +3 %: JAX's default already runs float32 matmuls
+    # on TF32 tensor cores there.
     matmul_precision: str = "default"
+    # computation dtype of the actor's and critics' hidden layers (ours; static): "float32" or
+    # "bfloat16" (flax mixed precision: parameters, Adam, output layers, losses and targets
+    # stay float32). Why: a 16-member PointNMaze chunk keeps the H100 busy all the time and its
+    # agent update moves ~0.8 GB per member (XLA cost analysis), so at 16 members it is bound by
+    # memory bandwidth, and bfloat16 activations halve the largest tensors it moves.
+    activation_dtype: str = "float32"
     # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)
     encoder_features: int = 50
     encoder_filters: int = 32
@@ -296,6 +302,8 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(cfg.fuse_critics in ("auto", "on", "off"), "fuse_critics", "must be 'auto', 'on' or 'off'")
     need(cfg.matmul_precision in MATMUL_PRECISIONS, "matmul_precision",
          f"must be one of {sorted(MATMUL_PRECISIONS)}")
+    need(cfg.activation_dtype in ("float32", "bfloat16"), "activation_dtype",
+         "must be 'float32' or 'bfloat16'")
     if cfg.matmul_precision == "tf32":
         import jax  # only the backend's name: nothing is traced
         need(jax.default_backend() != "cpu", "matmul_precision",

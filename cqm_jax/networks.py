@@ -22,6 +22,7 @@ space) and works on any number of leading batch dimensions: `nn.Dense` acts on t
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import distrax
 import flax.linen as nn
@@ -45,16 +46,23 @@ def unnormalise_action(unit_action, low, high):
 
 
 class MLP(nn.Module):
-    """ReLU multilayer perceptron: `hidden` sizes, then a linear layer of `out_size` units."""
+    """ReLU multilayer perceptron: `hidden` sizes, then a linear layer of `out_size` units.
+
+    ``dtype`` is the hidden layers' computation dtype (their inputs, kernels and activations;
+    flax's mixed precision): ``jnp.bfloat16`` halves the bytes every activation and its
+    gradient move. Parameters stay float32, and the output layer always computes in float32,
+    so Q values and actions keep float32 resolution (a Q of -40 would have steps of 0.25 in
+    bfloat16)."""
 
     hidden: Sequence[int]
     out_size: int
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x):
         for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
-        return nn.Dense(self.out_size)(x)
+            x = nn.relu(nn.Dense(width, dtype=self.dtype, param_dtype=jnp.float32)(x))
+        return nn.Dense(self.out_size, dtype=jnp.float32)(x.astype(jnp.float32))
 
 
 class DeterministicActor(nn.Module):
@@ -63,13 +71,14 @@ class DeterministicActor(nn.Module):
     hidden: Sequence[int]
     action_low: Sequence[float]
     action_high: Sequence[float]
+    dtype: Any = jnp.float32  # hidden layers (MLP)
 
     @nn.compact
     def __call__(self, obs, goal):
         low = jnp.asarray(self.action_low, jnp.float32)
         high = jnp.asarray(self.action_high, jnp.float32)
         x = jnp.concatenate([obs, goal], axis=-1)
-        unit = jnp.tanh(MLP(self.hidden, low.shape[0])(x))
+        unit = jnp.tanh(MLP(self.hidden, low.shape[0], self.dtype)(x))
         return unnormalise_action(unit, low, high)
 
 
@@ -77,6 +86,7 @@ class TwinCritic(nn.Module):
     """Two Q heads Q_1, Q_2 on concat(o, g, a); returns an array of shape (2, *batch)."""
 
     hidden: Sequence[int] = (256, 256, 256)
+    dtype: Any = jnp.float32  # hidden layers (MLP)
 
     @nn.compact
     def __call__(self, obs, goal, action):
@@ -88,7 +98,7 @@ class TwinCritic(nn.Module):
             in_axes=None,
             out_axes=0,
             axis_size=2,
-        )(self.hidden, 1)
+        )(self.hidden, 1, self.dtype)
         return heads(x)[..., 0]
 
 
@@ -101,11 +111,12 @@ class TanhGaussianActor(nn.Module):
 
     hidden: Sequence[int]
     action_size: int
+    dtype: Any = jnp.float32  # hidden layers (MLP)
 
     @nn.compact
     def __call__(self, obs, goal) -> distrax.Distribution:
         x = jnp.concatenate([obs, goal], axis=-1)
-        out = MLP(self.hidden, 2 * self.action_size)(x)
+        out = MLP(self.hidden, 2 * self.action_size, self.dtype)(x)
         mean, raw_log_std = jnp.split(out, 2, axis=-1)
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw_log_std) + 1.0)
         base = distrax.MultivariateNormalDiag(mean, jnp.exp(log_std))
@@ -140,10 +151,11 @@ class EncodedTwinCritic(nn.Module):
     features: int = 50
     filters: int = 32
     strides: Sequence[int] = (2, 2, 2, 1)
+    dtype: Any = jnp.float32  # the Q heads' hidden layers; the conv encoder stays float32
 
     def setup(self):
         self.encoder = PixelEncoder(self.features, self.filters, tuple(self.strides))
-        self.heads = TwinCritic(tuple(self.hidden))
+        self.heads = TwinCritic(tuple(self.hidden), self.dtype)
 
     def encode(self, images):
         return self.encoder(images)

@@ -65,6 +65,7 @@ FIELD_HELP = {
     "update_schedule": "unrolled (actor step fixed at trace time) or cond (lax.cond per update)",
     "fuse_critics": "state envs: agent + graph critic TD steps as one vmap (same updates): auto (GPU on, CPU off), on, off",
     "matmul_precision": "networks' matmuls/convs: default (JAX's), bf16 (bf16 in, f32 accumulate), tf32 (GPU only), f32 (true float32); ours",
+    "activation_dtype": "actor/critic hidden layers: float32, or bfloat16 (params, Adam, outputs, losses stay float32); ours",
     "max_nodes": "landmark graph capacity (paper 300)",
     "max_waypoints": "waypoint slots per plan (goal included)",
     "graph_every": "M: iterations between alpha refits / graph rebuilds",

@@ -590,7 +590,8 @@ def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:
                        image_shape=shape, encoder_features=cfg.encoder_features,
                        encoder_filters=cfg.encoder_filters,
                        encoder_strides=tuple(cfg.encoder_strides),
-                       fuse_critics={"on": True, "off": False}.get(cfg.fuse_critics))
+                       fuse_critics={"on": True, "off": False}.get(cfg.fuse_critics),
+                       activation_dtype=cfg.activation_dtype)
     if image:
         buffer = make_image_buffer(cfg.buffer_size, env.horizon, shape, env.state_size,
                                    env.action_size)

@@ -293,12 +293,14 @@ def chain_q_star(k, g, forward):
     return q_fwd if forward else -1 + GAMMA * q_fwd
 
 
-@pytest.mark.parametrize("kind", ["td3", "sac"])
-def test_probe_chain_learns_analytic_q_and_temporal_distance(kind):
+@pytest.mark.parametrize("kind,dtype", [("td3", "float32"), ("sac", "float32"),
+                                        ("td3", "bfloat16")])
+def test_probe_chain_learns_analytic_q_and_temporal_distance(kind, dtype):
     # Fast targets (tau 0.05 every step) so 2,000 steps propagate values 4 states back; SAC's
-    # temperature is held at 1e-3 so its soft Q is the plain Q* to within ~0.05.
+    # temperature is held at 1e-3 so its soft Q is the plain Q* to within ~0.05. With bfloat16
+    # hidden layers (activation_dtype) the same tolerances hold.
     agent = make_agent(kind, 1, 1, [-1.0], [1.0], hidden=(32, 32), gamma=GAMMA, target_every=1,
-                       init_alpha=1e-3)
+                       init_alpha=1e-3, activation_dtype=dtype)
     hp = hparams(kind, tau=0.05, **({"alpha_lr": 0.0} if kind == "sac" else {}))
 
     @jax.jit
@@ -323,6 +325,41 @@ def test_probe_chain_learns_analytic_q_and_temporal_distance(kind):
     assert np.all(pi[ahead] > 0.1), pi
     d = np.asarray(agent.temporal_distance(state, o, g))
     np.testing.assert_allclose(d[ahead], (gs - ks - 1)[ahead], atol=0.5)
+    # parameters and optimiser state stay float32 whatever the activations
+    assert {x.dtype for x in jax.tree.leaves(state)} <= {jnp.dtype(jnp.float32),
+                                                         jnp.dtype(jnp.int32)}, dtype
+
+
+def _eqns(jaxpr):
+    """Every equation of a jaxpr and of the jaxprs nested in it, in order."""
+    from jax.extend.core import jaxprs_in_params
+    for e in jaxpr.eqns:
+        yield e
+        for sub in jaxprs_in_params(e.params):
+            yield from _eqns(sub)
+
+
+@pytest.mark.parametrize("kind", ["td3", "sac"])
+def test_activation_dtype_sets_the_hidden_matmuls_only(kind):
+    """activation_dtype bfloat16: every hidden-layer matmul of actor and critics takes bfloat16
+    operands, each network's output layer float32 ones, and the outputs are float32."""
+    o, a = jnp.ones((4, OBS)), jnp.ones((4, ACT))
+    for dtype, hidden_dt in (("float32", jnp.float32), ("bfloat16", jnp.bfloat16)):
+        agent = make_agent(kind, OBS, ACT, LOW, HIGH, hidden=HIDDEN, activation_dtype=dtype)
+        state = agent.init(jax.random.PRNGKey(0))
+        for fn, params in ((lambda p: agent.critic.apply(p, o, o, a), state.critic_params),
+                           (lambda p: agent.actor.apply(p, o, o), state.actor_params)):
+            out = jax.eval_shape(fn, params)
+            jaxpr = jax.make_jaxpr(fn)(params)
+            dots = [e for e in _eqns(jaxpr.jaxpr) if e.primitive.name == "dot_general"]
+            in_dt = [tuple(v.aval.dtype for v in e.invars) for e in dots]
+            assert len(in_dt) == len(HIDDEN) + 1, in_dt
+            assert in_dt[:-1] == [(jnp.dtype(hidden_dt),) * 2] * len(HIDDEN), (dtype, in_dt)
+            assert in_dt[-1] == (jnp.dtype(jnp.float32),) * 2, (dtype, in_dt)
+            leaves = jax.tree.leaves(out, is_leaf=lambda x: hasattr(x, "dtype"))
+            assert all(getattr(x, "dtype", jnp.float32) == jnp.float32 for x in leaves), out
+    with pytest.raises(ValueError, match="activation_dtype.*'float16'"):
+        make_agent(kind, OBS, ACT, LOW, HIGH, activation_dtype="float16")
 
 
 @pytest.mark.parametrize("kind", ["td3", "sac"])

@@ -440,6 +440,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(fuse_critics="yes"), "fuse_critics", "yes"),
     (dict(early_resample=2.0), "early_resample", "2.0"),
     (dict(matmul_precision="fp8"), "matmul_precision", "fp8"),
+    (dict(activation_dtype="float16"), "activation_dtype", "float16"),
     (dict(waypoint_radius=0.0), "waypoint_radius", "0.0"),
     (dict(matmul_precision="tf32"), "matmul_precision", "tf32"),  # the tests run on a CPU
 ]
@@ -492,6 +493,42 @@ def test_matmul_precision_reaches_every_matmul_of_a_chunk(trainer):
     for name, algo in (("bf16", "BF16_BF16_F32"), ("tf32", "TF32_TF32_F32")):
         assert set(found[name]) == {algo} | kde, found[name]
         assert found[name][algo] == networks, found[name]
+
+
+def test_activation_dtype_reaches_the_agent_networks_of_a_chunk(trainer, env):
+    """``activation_dtype: bfloat16``: some of the training chunk's matmuls (the agent's and
+    graph critic's hidden layers, forward and backward) take bfloat16 operands; the
+    rest (output layers, VQ-VAE, KDE, distances) keep theirs, and the chunk has the same
+    matmuls as with float32."""
+    from jax.extend import core as jcore
+
+    from cqm_jax.trainer import hparams_from_config, make_train
+
+    def dot_dtypes(jaxpr):
+        out = []
+
+        def walk(j):
+            for eqn in j.eqns:
+                if eqn.primitive.name == "dot_general":
+                    out.append(tuple(str(v.aval.dtype) for v in eqn.invars))
+                for sub in jcore.jaxprs_in_params(eqn.params):
+                    walk(sub)
+        walk(jaxpr.jaxpr)
+        return collections.Counter(out)
+
+    state = jax.eval_shape(trainer.init, jax.random.key(0))
+    hp = {k: jax.numpy.broadcast_to(v, (trainer.n_members,))
+          for k, v in hparams_from_config(trainer.cfg).items()}
+    f32 = dot_dtypes(jax.make_jaxpr(trainer.train_chunk)(state, hp))
+    tr = make_train(trainer.cfg.replace(activation_dtype="bfloat16"), env, trainer.n_members)
+    bf16 = dot_dtypes(jax.make_jaxpr(tr.train_chunk)(state, hp))
+    assert not any("bfloat16" in k for k in f32), f32
+    n_bf16 = bf16.pop(("bfloat16", "bfloat16"), 0)
+    assert n_bf16 > 0, bf16
+    assert not any("bfloat16" in k for k in bf16), bf16  # no mixed-dtype matmul
+    # the same matmuls: those now in bfloat16 left the float32 bucket, nothing else moved
+    f32[("float32", "float32")] -= n_bf16
+    assert bf16 == f32, (bf16, f32)
 
 
 @pytest.mark.parametrize("override,field,value", BAD, ids=[b[1] + "=" + b[2] for b in BAD])

@@ -5,12 +5,15 @@
 #   bash benchmarks/reproduce.sh PRESET [SEEDS] [TIME_LIMIT_S] [OUT] [extra train flags...]
 #   bash benchmarks/reproduce.sh PointSpiralMaze 4 500 "$OUT"
 #   bash benchmarks/reproduce.sh AntUMaze 4 500 "$OUT" --curriculum false     # one ablation
-#   bash benchmarks/reproduce.sh PointSpiralMaze 4 540 "$OUT" --ablations
+#   bash benchmarks/reproduce.sh PointSpiralMaze 4 490 "$OUT" --ablations
 #       # one program, 20 members: full/seed0..3 and no_curriculum, no_graph, no_planning,
 #       # no_goal_convergence x 4 seeds (the switches are traced; paper Fig. 9)
 #
 # The run directory (checkpoints, TensorBoard) stays in /tmp; OUT gets metrics.jsonl,
 # config.json, summary.json, curves.png, diag.json, diag.png, curves_redrawn.png (8 files at most).
+# Time: TIME_LIMIT_S is train's --time-limit (compile included; no chunk starts that would end
+# past it). After training, the inspection and the plots took 70 s on an H100 (session 6, 4
+# members), so a 10-minute device call fits TIME_LIMIT_S <= 500 (less for 20 members).
 set -euo pipefail
 preset=${1:?preset}; seeds=${2:-4}; limit=${3:-500}; out=${4:-results_$preset}; shift $(( $# < 4 ? $# : 4 ))
 here=$(cd "$(dirname "$0")/.." && pwd)
@@ -19,8 +22,13 @@ rm -rf "$run"; mkdir -p "$out"
 cd "$here"
 python3 -m cqm_jax.train --preset "$preset" --seeds "$seeds" --run-dir "$run" \
   --time-limit "$limit" --no-progress "$@" 2>&1 | grep -v "import warp\|import mujoco_warp"
+# the learning results reach OUT before the inspection (which compiles for about a minute on a
+# GPU), so a call cut during it still returns them
+for f in metrics.jsonl config.json summary.json curves.png; do
+  [ -f "$run/$f" ] && cp "$run/$f" "$out/"
+done
 python3 benchmarks/inspect_run.py "$run" --out "$run" 2>&1 | grep -v "import warp\|import mujoco_warp" | tail -40
-for f in metrics.jsonl config.json summary.json curves.png diag.json diag.png; do
+for f in diag.json diag.png; do
   [ -f "$run/$f" ] && cp "$run/$f" "$out/"
 done
 python3 benchmarks/plot_results.py "$out" --out "$out/curves_redrawn.png" | head -12 || true

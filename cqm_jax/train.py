@@ -106,7 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "in one compiled program; labels like no_graph/seed0")
     ap.add_argument("--no-progress", action="store_true", help="plain log lines, no progress bar")
     ap.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
-                    help="stop (with a checkpoint) after the chunk that passes this wall time")
+                    help="wall-time budget, compile included: stop (with a checkpoint) before "
+                         "a chunk that would end past it at the last chunk's pace")
     ap.add_argument("--compile-cache", default=None, metavar="DIR|off",
                     help="JAX persistent compilation cache: a second run of the same program "
                          "loads it instead of compiling (default $CQM_COMPILE_CACHE or "
@@ -229,6 +230,15 @@ def _rows_of(metrics: dict, labels: list[str]) -> list[dict]:
     return rows
 
 
+def next_chunk_overruns(elapsed_s: float, last_chunk_s: float, time_limit: float | None) -> bool:
+    """Whether a run with ``time_limit`` seconds (None: no limit) stops before its next chunk:
+    after ``elapsed_s`` seconds, a chunk as long as the last one (``last_chunk_s``) would end
+    past the limit. So a run ends within the limit (plus the final plots and checkpoint) unless
+    compilation and the first chunk alone exceed it: a device call capped at 10 minutes can
+    pass its remaining time."""
+    return time_limit is not None and elapsed_s + last_chunk_s > time_limit
+
+
 def steps_to_success(rows: list[dict], n_members: int, level: float = 0.9,
                      eval_at_start: bool = True) -> dict:
     """The env steps of training after which each member's ``success_any`` reached ``level``,
@@ -293,9 +303,12 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
         max_chunks: int | None = None, time_limit: float | None = None,
         ablations: bool = False) -> dict:
     """Train; returns a summary dict. ``max_chunks`` (tests) or ``time_limit`` (seconds of wall
-    time, compile included) stop early, with a checkpoint; ``--resume`` continues.
+    time, compile included: no chunk starts that would end past it at the last chunk's pace,
+    ``next_chunk_overruns``) stop early, with a checkpoint; ``--resume`` continues.
     ``ablations``: the full method and each ablation as member groups (``members_of``)."""
     from cqm_jax import plots
+    if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0):
+        raise ValueError(f"time_limit: must be a positive number of seconds, got {time_limit!r}")
     env = make_env(cfg)
     config_lib.validate(cfg, env.horizon)
     labels, hp = members_of(cfg, sweeps, ablations)
@@ -390,7 +403,7 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
             else:
                 print(f"[cqm] chunk {chunk + 1}/{sizes['n_chunks']} steps {last['env_steps']:,} "
                       + " ".join(f"{k}={v}" for k, v in post.items()), flush=True)
-            out_of_time = time_limit is not None and time.perf_counter() - t0 > time_limit
+            out_of_time = next_chunk_overruns(time.perf_counter() - t0, dt, time_limit)
             done = chunk + 1 == last_chunk or out_of_time
             if (chunk + 1) % cfg.plot_every == 0 or done or interrupt.flag:
                 _draw(plots, trainer, state, hp, rows_all, labels, run_dir)

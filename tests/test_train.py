@@ -541,6 +541,20 @@ def test_bad_config_refused_before_build(tmp_path, no_build, override, field, va
     assert not run_dir.exists()
 
 
+def test_time_limit_stops_before_a_chunk_that_would_overrun(tmp_path, no_build):
+    """The next chunk is skipped when, at the last chunk's pace, it would end past the limit
+    (a 10-minute device call must be left time to return its results); a bad limit is refused
+    before anything is built."""
+    assert not train.next_chunk_overruns(100.0, 20.0, None)
+    assert not train.next_chunk_overruns(100.0, 20.0, 120.0)
+    assert train.next_chunk_overruns(100.5, 20.0, 120.0)  # the old rule ran it to ~140 s
+    assert train.next_chunk_overruns(130.0, 20.0, 120.0)
+    for bad in (0, -5.0, "60"):
+        with pytest.raises(ValueError, match=f"time_limit.*{bad!r}"):
+            train.run(CFG, str(tmp_path / "run"), {}, progress_bar=False, time_limit=bad)
+    assert not (tmp_path / "run").exists()
+
+
 def test_unknown_or_unreadable_config_values(tmp_path):
     with pytest.raises(ValueError, match="nmu_envs"):
         config_lib.from_dict({"nmu_envs": 4})

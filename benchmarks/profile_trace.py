@@ -110,8 +110,10 @@ def _source_of(frame_id: int, tables: dict, prefer: str) -> str:
             chain.append("%s:%s (%s)" % (path,
                                         loc.get("line", "?"),
                                         funcs.get(int(loc.get("function_name_id", -1)), "?")))
-        parent = int(frames[frame_id].get("parent_frame_id", 0))
-        frame_id = parent if parent != frame_id else -1
+        # XLA prints a frame's parent as its id + 1 (0 + 1 for a root frame): f -> g -> h
+        # prints h's frame 4 with parent_frame_id=4 for g's frame 3, and <module>'s frame 1
+        # with parent_frame_id=1 (tests/test_profile_trace.py checks this on a compiled program)
+        frame_id = int(frames[frame_id].get("parent_frame_id", 1)) - 1
     ours = [c for c in chain if prefer and prefer in c]
     return " <- ".join(ours[:2]) if ours else (chain[0] if chain else "")
 
@@ -158,39 +160,40 @@ def hlo_index(text: str, prefer: str = "cqm_jax") -> dict:
 
 def summarise(events: list[dict], top: int, index: dict | None = None) -> dict:
     """Device time by event name (the ``top`` names), by kind, and, with an ``hlo_index``, by
-    source line of the program: each name is looked up by its kernel name, or by the event's
-    ``hlo_op`` argument where the trace gives one."""
+    source line of the program. Each event is looked up by its own ``hlo_op`` argument where the
+    trace gives one (a cuBLAS kernel name is shared by many gemm custom-calls, and XLA launches
+    identical fusions under one kernel name), else by its kernel name; a top row's ``hlo`` is
+    the instruction that took most of its time."""
     by_name = collections.defaultdict(lambda: [0, 0.0])
-    hlo_op = {}
+    by_name_op = collections.defaultdict(float)
+    by_source = collections.defaultdict(float)
     for e in events:
+        dur = float(e["dur"])  # microseconds
         row = by_name[e["name"]]
         row[0] += 1
-        row[1] += float(e["dur"])  # microseconds
-        op = (e.get("args") or {}).get("hlo_op")
-        if op and e["name"] not in hlo_op:
-            hlo_op[e["name"]] = op
+        row[1] += dur
+        if index is None:
+            continue
+        op = (e.get("args") or {}).get("hlo_op") or ""
+        key = kernel_key(op) if op and kernel_key(op) in index else kernel_key(e["name"])
+        w = index.get(key)
+        by_name_op[(e["name"], key if w else "")] += dur
+        by_source[(w["source"] or w["op_name"] or "(no source in the HLO metadata)") if w else
+                  "(not in the HLO: library kernel or runtime)"] += dur
     total = sum(v[1] for v in by_name.values()) or 1.0
     rows = sorted(by_name.items(), key=lambda kv: -kv[1][1])
     kinds = collections.defaultdict(float)
     for name, (_, dur) in by_name.items():
         kinds[kind_of(name)] += dur
-
-    def what(name):
-        if not index:
-            return None
-        return index.get(kernel_key(name)) or index.get(kernel_key(hlo_op.get(name, "")))
-
     top_rows = []
     for n, (c, d) in rows[:top]:
         r = dict(name=n, count=c, total_ms=d / 1e3, share=d / total)
-        if what(n):
-            r["hlo"] = what(n)
+        ops = sorted(((t, k) for (name, k), t in by_name_op.items() if name == n and k),
+                     reverse=True)
+        if ops:
+            r["hlo"] = dict(index[ops[0][1]], instruction=ops[0][1],
+                            instructions=len(ops), share_of_row=ops[0][0] / d if d else 0.0)
         top_rows.append(r)
-    by_source = collections.defaultdict(float)
-    for name, (_, dur) in by_name.items():
-        w = what(name)
-        by_source[(w["source"] or w["op_name"] or "(no source in the HLO metadata)") if w else
-                  "(not in the HLO: library kernel or runtime)"] += dur
     return dict(
         total_ms=total / 1e3, distinct_names=len(by_name), top=top_rows,
         kinds={k: dict(total_ms=v / 1e3, share=v / total) for k, v in

@@ -16,8 +16,9 @@
 #   LEVERS="default tf32" DEFAULT_SEEDS=16 bash benchmarks/speed_levers.sh OUT   # one 10-min call
 #
 # Measured on an H100 (session 6): a 1-member PointNMaze chunk compiles in 77 s, and a 16-member
-# step (compile, warm-up chunk, timed chunk) needs more than 125 s, so all four levers do not fit
-# one 10-minute call: split them with LEVERS. STEP_TIMEOUT (s, default 250) bounds each step.
+# step (compile, warm-up chunk, timed chunk) takes about 100 s, so all five levers do not fit
+# one 10-minute call: split them with LEVERS. STEP_TIMEOUT (s, default 250) bounds each step;
+# ITERS (default 1) is the iterations per timed chunk.
 #
 # Writes OUT/levers_{default,bf16,tf32,bf16act,noautotune}.json and prints one table at the end.
 set -uo pipefail
@@ -26,6 +27,11 @@ here=$(cd "$(dirname "$0")/.." && pwd)
 cd "$here"; mkdir -p "$out"
 quiet() { grep -v "import warp\|import mujoco_warp"; }
 levers=${LEVERS:-default bf16act bf16 tf32 noautotune}; t=${STEP_TIMEOUT:-250}
+for lever in $levers; do  # refuse a typo before any device time is spent
+  case $lever in default|bf16act|bf16|tf32|noautotune) ;;
+    *) echo "unknown lever '$lever' (LEVERS: default bf16act bf16 tf32 noautotune)" >&2; exit 2 ;;
+  esac
+done
 speed=(python3 benchmarks/trainer_speed.py --preset "$preset" --chunks 1 --iters-per-chunk "${ITERS:-1}")
 for lever in $levers; do
   case $lever in

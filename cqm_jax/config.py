@@ -73,9 +73,9 @@ class Config:
     # change the trainer's speed by -2 % and +3 %: JAX's default already runs float32 matmuls
     # on TF32 tensor cores there.
     matmul_precision: str = "default"
-    # computation dtype of the actor's and critics' hidden layers (ours; static): "float32" or
-    # "bfloat16" (flax mixed precision: parameters, Adam, output layers, losses and targets
-    # stay float32). Why: a 16-member PointNMaze chunk keeps the H100 busy all the time and its
+    # computation dtype of the actor's and critics' hidden layers after the first (ours;
+    # static): "float32" or "bfloat16" (parameters, Adam, the first and output layers, losses,
+    # targets and bias-gradient sums stay float32; networks.MLP). Why: a 16-member PointNMaze chunk keeps the H100 busy all the time and its
     # agent update moves ~0.8 GB per member (XLA cost analysis), so at 16 members it is bound by
     # memory bandwidth, and bfloat16 activations halve the largest tensors it moves.
     activation_dtype: str = "float32"

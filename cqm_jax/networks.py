@@ -26,6 +26,7 @@ from typing import Any
 
 import distrax
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 # Log-std range of SAC's Gaussian before the tanh (the usual SAC bounds).
@@ -45,14 +46,53 @@ def unnormalise_action(unit_action, low, high):
     return centre + half * unit_action
 
 
+@jax.custom_vjp
+def _add_bias(y, bias):
+    """``y + bias`` in ``y``'s dtype, whose bias cotangent is summed over the batch in float32
+    (a bfloat16 ``reduce_sum`` of 1,024 rows, the transpose of the broadcast, would keep 8
+    mantissa bits)."""
+    return y + bias.astype(y.dtype)
+
+
+def _add_bias_fwd(y, bias):
+    return _add_bias(y, bias), None
+
+
+def _add_bias_bwd(_, g):  # the bias is a float32 parameter (LowPrecisionDense)
+    return g, jnp.sum(g, axis=tuple(range(g.ndim - 1)), dtype=jnp.float32)
+
+
+_add_bias.defvjp(_add_bias_fwd, _add_bias_bwd)
+
+
+class LowPrecisionDense(nn.Module):
+    """``nn.Dense``'s parameters (float32 ``kernel`` lecun-normal, ``bias`` zeros, the same
+    names, so the same initial values from the same key) computed in ``dtype``: inputs and
+    kernel cast to it for the matmul (accumulation is the backend's: float32 on GPU tensor
+    cores), the bias added in it, its gradient summed in float32 (``_add_bias``)."""
+
+    features: int
+    dtype: Any = jnp.bfloat16
+
+    @nn.compact
+    def __call__(self, x):
+        kernel = self.param("kernel", nn.initializers.lecun_normal(),
+                            (x.shape[-1], self.features), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
+        y = jnp.dot(x.astype(self.dtype), kernel.astype(self.dtype))
+        return _add_bias(y, bias)
+
+
 class MLP(nn.Module):
     """ReLU multilayer perceptron: `hidden` sizes, then a linear layer of `out_size` units.
 
-    ``dtype`` is the hidden layers' computation dtype (their inputs, kernels and activations;
-    flax's mixed precision): ``jnp.bfloat16`` halves the bytes every activation and its
-    gradient move. Parameters stay float32, and the output layer always computes in float32,
-    so Q values and actions keep float32 resolution (a Q of -40 would have steps of 0.25 in
-    bfloat16)."""
+    ``dtype`` (``jnp.float32`` or ``jnp.bfloat16``) is the computation dtype of the hidden
+    layers after the first (``LowPrecisionDense``): their inputs, kernels and activations, so
+    bfloat16 halves the bytes the large (B, 256) activations and their gradients move.
+    Parameters stay float32 with the same names and initial values either way. The first layer
+    (its inputs are raw observations, goals and actions, which bfloat16 would round to steps of
+    ~0.016 near 3) and the output layer (Q values: a Q of -40 would have steps of 0.25) always
+    compute in float32."""
 
     hidden: Sequence[int]
     out_size: int
@@ -60,9 +100,13 @@ class MLP(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        for width in self.hidden:
-            x = nn.relu(nn.Dense(width, dtype=self.dtype, param_dtype=jnp.float32)(x))
-        return nn.Dense(self.out_size, dtype=jnp.float32)(x.astype(jnp.float32))
+        low = jnp.dtype(self.dtype) != jnp.dtype(jnp.float32)
+        for i, width in enumerate(self.hidden):
+            if low and i > 0:
+                x = nn.relu(LowPrecisionDense(width, self.dtype, name=f"Dense_{i}")(x))
+            else:
+                x = nn.relu(nn.Dense(width, name=f"Dense_{i}")(x)).astype(self.dtype)
+        return nn.Dense(self.out_size, name=f"Dense_{len(self.hidden)}")(x.astype(jnp.float32))
 
 
 class DeterministicActor(nn.Module):

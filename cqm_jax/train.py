@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
+import numbers
 import json
 import os
 import signal
@@ -65,7 +66,7 @@ FIELD_HELP = {
     "update_schedule": "unrolled (actor step fixed at trace time) or cond (lax.cond per update)",
     "fuse_critics": "state envs: agent + graph critic TD steps as one vmap (same updates): auto (GPU on, CPU off), on, off",
     "matmul_precision": "networks' matmuls/convs: default (JAX's), bf16 (bf16 in, f32 accumulate), tf32 (GPU only), f32 (true float32); ours",
-    "activation_dtype": "actor/critic hidden layers: float32, or bfloat16 (params, Adam, outputs, losses stay float32); ours",
+    "activation_dtype": "actor/critic hidden layers after the first: float32, or bfloat16 (params, Adam, first/output layers, losses stay float32); ours",
     "max_nodes": "landmark graph capacity (paper 300)",
     "max_waypoints": "waypoint slots per plan (goal included)",
     "graph_every": "M: iterations between alpha refits / graph rebuilds",
@@ -307,7 +308,9 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
     ``next_chunk_overruns``) stop early, with a checkpoint; ``--resume`` continues.
     ``ablations``: the full method and each ablation as member groups (``members_of``)."""
     from cqm_jax import plots
-    if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0):
+    if time_limit is not None and (isinstance(time_limit, bool)
+                                   or not isinstance(time_limit, numbers.Real)
+                                   or not time_limit > 0):
         raise ValueError(f"time_limit: must be a positive number of seconds, got {time_limit!r}")
     env = make_env(cfg)
     config_lib.validate(cfg, env.horizon)
@@ -369,6 +372,7 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
                    unit="step", unit_scale=True, dynamic_ncols=True, file=sys.stdout)
     interrupt = _Interrupt()
     run_s, chunk = 0.0, start - 1  # chunk: the last one done (none yet)
+    pass_s, stopped_by_limit = 0.0, False  # a whole loop pass's seconds; the limit's stop
     # env_steps -> seconds since run() began, for this process's rows; kept out of
     # metrics.jsonl so that the metrics of a run and of its exact resume stay equal
     wall = {}
@@ -403,14 +407,19 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
             else:
                 print(f"[cqm] chunk {chunk + 1}/{sizes['n_chunks']} steps {last['env_steps']:,} "
                       + " ".join(f"{k}={v}" for k, v in post.items()), flush=True)
-            out_of_time = next_chunk_overruns(time.perf_counter() - t0, dt, time_limit)
+            # the pace: the last chunk, or the whole previous pass with its plots and checkpoint
+            out_of_time = chunk + 1 < last_chunk and next_chunk_overruns(
+                time.perf_counter() - t0, max(dt, pass_s), time_limit)
             done = chunk + 1 == last_chunk or out_of_time
             if (chunk + 1) % cfg.plot_every == 0 or done or interrupt.flag:
                 _draw(plots, trainer, state, hp, rows_all, labels, run_dir)
             if (chunk + 1) % cfg.checkpoint_every == 0 or done or interrupt.flag:
                 ckpt.save(ckpt_dir, chunk + 1, state, {"chunk": chunk + 1, "rows": len(rows_all)})
+            pass_s = time.perf_counter() - t
             if out_of_time:
-                print(f"[cqm] time limit reached after chunk {chunk + 1}", flush=True)
+                stopped_by_limit = True
+                print(f"[cqm] time limit: chunk {chunk + 2} would end past {time_limit:g} s; "
+                      f"stopped after chunk {chunk + 1}", flush=True)
                 break
             if interrupt.flag:
                 print(f"[cqm] checkpoint written at chunk {chunk + 1}; resume with "
@@ -426,6 +435,7 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
     summary = {"compile_s": compile_s, "run_s": run_s, "chunks_done": chunk + 1 - start,
                "env_steps": final.get("env_steps", 0), "members": labels,
                "success_any": final.get("success_any"), "interrupted": interrupt.flag,
+               "stopped_by_time_limit": stopped_by_limit,
                **steps_to_success([dict(r, wall_s=wall[r["env_steps"]]) if r["env_steps"] in wall
                                    else r for r in rows_all], len(labels))}
     ckpt.write_json_atomic(os.path.join(run_dir, "summary.json"), summary)

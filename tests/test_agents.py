@@ -294,7 +294,7 @@ def chain_q_star(k, g, forward):
 
 
 @pytest.mark.parametrize("kind,dtype", [("td3", "float32"), ("sac", "float32"),
-                                        ("td3", "bfloat16")])
+                                        ("td3", "bfloat16"), ("sac", "bfloat16")])
 def test_probe_chain_learns_analytic_q_and_temporal_distance(kind, dtype):
     # Fast targets (tau 0.05 every step) so 2,000 steps propagate values 4 states back; SAC's
     # temperature is held at 1e-3 so its soft Q is the plain Q* to within ~0.05. With bfloat16
@@ -341,23 +341,33 @@ def _eqns(jaxpr):
 
 @pytest.mark.parametrize("kind", ["td3", "sac"])
 def test_activation_dtype_sets_the_hidden_matmuls_only(kind):
-    """activation_dtype bfloat16: every hidden-layer matmul of actor and critics takes bfloat16
-    operands, each network's output layer float32 ones, and the outputs are float32."""
+    """activation_dtype bfloat16: the hidden-layer matmuls after the first take bfloat16
+    operands; the first and the output layer float32 ones; outputs are float32; parameters
+    have the same names and initial values as with float32; and no gradient sum over the
+    batch (the bias gradients) runs in bfloat16."""
+    hidden = (16, 16, 16)
     o, a = jnp.ones((4, OBS)), jnp.ones((4, ACT))
+    init = {}
     for dtype, hidden_dt in (("float32", jnp.float32), ("bfloat16", jnp.bfloat16)):
-        agent = make_agent(kind, OBS, ACT, LOW, HIGH, hidden=HIDDEN, activation_dtype=dtype)
+        agent = make_agent(kind, OBS, ACT, LOW, HIGH, hidden=hidden, activation_dtype=dtype)
         state = agent.init(jax.random.PRNGKey(0))
+        init[dtype] = (state.critic_params, state.actor_params)
         for fn, params in ((lambda p: agent.critic.apply(p, o, o, a), state.critic_params),
                            (lambda p: agent.actor.apply(p, o, o), state.actor_params)):
             out = jax.eval_shape(fn, params)
             jaxpr = jax.make_jaxpr(fn)(params)
             dots = [e for e in _eqns(jaxpr.jaxpr) if e.primitive.name == "dot_general"]
             in_dt = [tuple(v.aval.dtype for v in e.invars) for e in dots]
-            assert len(in_dt) == len(HIDDEN) + 1, in_dt
-            assert in_dt[:-1] == [(jnp.dtype(hidden_dt),) * 2] * len(HIDDEN), (dtype, in_dt)
-            assert in_dt[-1] == (jnp.dtype(jnp.float32),) * 2, (dtype, in_dt)
+            f32, low = (jnp.dtype(jnp.float32),) * 2, (jnp.dtype(hidden_dt),) * 2
+            assert in_dt == [f32] + [low] * (len(hidden) - 1) + [f32], (dtype, in_dt)
             leaves = jax.tree.leaves(out, is_leaf=lambda x: hasattr(x, "dtype"))
             assert all(getattr(x, "dtype", jnp.float32) == jnp.float32 for x in leaves), out
+        loss = lambda p: jnp.sum(agent.critic.apply(p, o, o, a))
+        grad_jaxpr = jax.make_jaxpr(jax.grad(loss))(state.critic_params)
+        sums = [e for e in _eqns(grad_jaxpr.jaxpr) if e.primitive.name == "reduce_sum"]
+        assert sums and all(e.outvars[0].aval.dtype == jnp.float32 for e in sums), (
+            dtype, [e.outvars[0].aval for e in sums])
+    chex.assert_trees_all_equal(init["float32"], init["bfloat16"])
     with pytest.raises(ValueError, match="activation_dtype.*'float16'"):
         make_agent(kind, OBS, ACT, LOW, HIGH, activation_dtype="float16")
 

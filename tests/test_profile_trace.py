@@ -30,20 +30,49 @@ def test_hlo_index_attributes_fusions_to_source_lines():
     assert all(d["source"].startswith("test_profile_trace.py") for d in dots)
 
 
+def _h(x):
+    return jnp.sin(x) * 3.0  # the innermost frame
+
+
+def _g(x):
+    return _h(x) + 1.0  # its caller
+
+
+def test_hlo_index_walks_stack_frames_innermost_first():
+    """XLA prints a frame's parent as id + 1; the source chain must read h <- g, not stop at h
+    or jump elsewhere."""
+    compiled = jax.jit(lambda x: jnp.cos(_g(x))).lower(jnp.ones(4)).compile()
+    index = hlo_index(compiled.as_text(), prefer="test_profile_trace")
+    sources = [v["source"] for v in index.values() if "jit(<lambda>)/sin" in v["op_name"]
+               or any("/sin" in o for o in v["inner_ops"])]
+    h_line = _h.__code__.co_firstlineno + 1
+    g_line = _g.__code__.co_firstlineno + 1
+    want = (f"test_profile_trace.py:{h_line} (_h) <- test_profile_trace.py:{g_line} (_g)")
+    assert want in sources, (want, sources)
+
+
 def test_summarise_groups_device_time_by_source():
     index = {"fusion_3": dict(opcode="fusion", shape="f32[2]", op_name="jit(f)/add",
                               source="cqm_jax/agents.py:10 (update)", inner_ops=[]),
              "custom_call_7": dict(opcode="custom-call", shape="f32[4,4]", op_name="jit(f)/dot",
-                                   source="cqm_jax/networks.py:5 (MLP)", inner_ops=[])}
+                                   source="cqm_jax/networks.py:5 (MLP)", inner_ops=[]),
+             "custom_call_9": dict(opcode="custom-call", shape="f32[4,4]", op_name="jit(f)/dot",
+                                   source="cqm_jax/agents.py:20 (actor)", inner_ops=[])}
     events = [dict(name="fusion_3", dur=30.0), dict(name="fusion_3", dur=10.0),
+              # one cuBLAS kernel name, two gemm instructions: each event by its own hlo_op
               dict(name="sm90_xmma_gemm", dur=50.0, args=dict(hlo_op="custom-call.7")),
+              dict(name="sm90_xmma_gemm", dur=70.0, args=dict(hlo_op="custom-call.9")),
               dict(name="memcpy32_post", dur=20.0)]
     s = summarise(events, top=10, index=index)
     by = {r["source"]: r["total_ms"] for r in s["by_source"]}
-    assert by["cqm_jax/networks.py:5 (MLP)"] == 0.05  # via the event's hlo_op argument
+    assert by["cqm_jax/networks.py:5 (MLP)"] == 0.05
+    assert by["cqm_jax/agents.py:20 (actor)"] == 0.07
     assert by["cqm_jax/agents.py:10 (update)"] == 0.04
     assert by["(not in the HLO: library kernel or runtime)"] == 0.02
     top = {r["name"]: r for r in s["top"]}
     assert top["fusion_3"]["count"] == 2 and top["fusion_3"]["hlo"]["opcode"] == "fusion"
+    gemm = top["sm90_xmma_gemm"]["hlo"]  # the instruction with most of the row's time
+    assert gemm["instruction"] == "custom_call_9" and gemm["instructions"] == 2
+    assert abs(gemm["share_of_row"] - 70 / 120) < 1e-9
     assert "hlo" not in top["memcpy32_post"]
     assert kernel_key("gemm_fusion_dot.261") == "gemm_fusion_dot_261"

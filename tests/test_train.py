@@ -190,8 +190,9 @@ def test_same_seed_twice_is_identical(run_a, run_b, restore):
 def test_resume_equals_uninterrupted(tmp_path, run_a, restore):
     ref_dir, _ = run_a
     run_dir = str(tmp_path / "run")
-    first = train.run(CFG, run_dir, {}, progress_bar=False, max_chunks=1)
-    assert first["chunks_done"] == 1
+    # a limit shorter than any chunk stops the run after its first chunk (one always runs)
+    first = train.run(CFG, run_dir, {}, progress_bar=False, time_limit=1e-6)
+    assert first["chunks_done"] == 1 and first["stopped_by_time_limit"]
     assert ckpt.latest_step(os.path.join(run_dir, "checkpoints")) == 1
     assert metrics_lines(run_dir) == metrics_lines(ref_dir)[:CFG.iters_per_chunk]
     # A row written after the last checkpoint (a crash mid-way) must not survive the resume.
@@ -200,6 +201,7 @@ def test_resume_equals_uninterrupted(tmp_path, run_a, restore):
 
     second = train.run(CFG, run_dir, {}, resume=True, progress_bar=False)
     assert second["chunks_done"] == 1 and second["env_steps"] == run_a[1]["env_steps"]
+    assert not second["stopped_by_time_limit"]
     assert metrics_lines(run_dir) == metrics_lines(ref_dir)
     state, progress = restore(run_dir)
     ref_state, ref_progress = restore(ref_dir)
@@ -549,7 +551,7 @@ def test_time_limit_stops_before_a_chunk_that_would_overrun(tmp_path, no_build):
     assert not train.next_chunk_overruns(100.0, 20.0, 120.0)
     assert train.next_chunk_overruns(100.5, 20.0, 120.0)  # the old rule ran it to ~140 s
     assert train.next_chunk_overruns(130.0, 20.0, 120.0)
-    for bad in (0, -5.0, "60"):
+    for bad in (0, -5.0, "60", True):
         with pytest.raises(ValueError, match=f"time_limit.*{bad!r}"):
             train.run(CFG, str(tmp_path / "run"), {}, progress_bar=False, time_limit=bad)
     assert not (tmp_path / "run").exists()

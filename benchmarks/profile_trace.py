@@ -96,7 +96,7 @@ def _frame_tables(text: str) -> dict:
 
 
 def _source_of(frame_id: int, tables: dict, prefer: str) -> str:
-    """``file:line (function)`` of the innermost two stack frames whose file contains
+    """``file:line (function)`` of the innermost three stack frames whose file contains
     ``prefer``, innermost first (else the innermost frame); "" when the tables lack the frame."""
     frames, locs = tables.get("StackFrames", {}), tables.get("FileLocations", {})
     files, funcs = tables.get("FileNames", {}), tables.get("FunctionNames", {})
@@ -115,13 +115,13 @@ def _source_of(frame_id: int, tables: dict, prefer: str) -> str:
         # with parent_frame_id=1 (tests/test_profile_trace.py checks this on a compiled program)
         frame_id = int(frames[frame_id].get("parent_frame_id", 1)) - 1
     ours = [c for c in chain if prefer and prefer in c]
-    return " <- ".join(ours[:2]) if ours else (chain[0] if chain else "")
+    return " <- ".join(ours[:3]) if ours else (chain[0] if chain else "")
 
 
 def hlo_index(text: str, prefer: str = "cqm_jax") -> dict:
     """What each instruction of an optimized HLO module (``compiled.as_text()``) is, keyed by
     its kernel name (``kernel_key``): opcode, result shape, the jax op_name of its metadata and
-    its source (the innermost two frames in files whose path contains ``prefer``, from XLA's
+    its source (the innermost three frames in files whose path contains ``prefer``, from XLA's
     stack-frame tables, or the older source_file/source_line metadata). A fusion also lists the distinct
     op_names inside the computation it calls (up to 4)."""
     tables = _frame_tables(text)

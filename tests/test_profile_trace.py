@@ -48,7 +48,7 @@ def test_hlo_index_walks_stack_frames_innermost_first():
     h_line = _h.__code__.co_firstlineno + 1
     g_line = _g.__code__.co_firstlineno + 1
     want = (f"test_profile_trace.py:{h_line} (_h) <- test_profile_trace.py:{g_line} (_g)")
-    assert want in sources, (want, sources)
+    assert any(src.startswith(want) for src in sources), (want, sources)
 
 
 def test_summarise_groups_device_time_by_source():

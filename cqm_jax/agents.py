@@ -58,6 +58,7 @@ import optax
 from flax import struct
 
 from cqm_jax.networks import (
+    MLP,
     DeterministicActor,
     EncodedTwinCritic,
     TanhGaussianActor,
@@ -204,6 +205,17 @@ class Agent:
             return self.critic.apply(critic_params, feat_o, feat_g, a)
         return self.critic.apply(critic_params, feat_o, feat_g, a, method=EncodedTwinCritic.q)
 
+    def _q1(self, critic_params, feat_o, feat_g, a):
+        """Q_1 alone (...,): ``_q(...)[0]`` without evaluating the second head. For vectors the
+        first head's parameters (index 0 of the twin ensemble's stacked axis) run through a
+        single ``MLP``: TD3's actor step reads only Q_1, and the batched twin matmul would
+        carry a zero cotangent through the second head's backward pass. Images: ``_q[0]``."""
+        if self.is_image:
+            return self._q(critic_params, feat_o, feat_g, a)[0]
+        head = jax.tree.map(lambda x: x[0], critic_params["params"]["VmapMLP_0"])
+        mlp = MLP(self.critic.hidden, 1, self.critic.dtype)
+        return mlp.apply({"params": head}, jnp.concatenate([feat_o, feat_g, a], axis=-1))[..., 0]
+
     def normalise_obs(self, norm: NormState, x):
         """(x - mean) / max(std, 1e-2) clipped to +-5 (identity when normalize_obs=False;
         images pass through as uint8, the encoder converts them)."""
@@ -328,7 +340,7 @@ class Agent:
         o, g = self._actor_in(critic_params, o), self._actor_in(critic_params, g)
         if self.kind == "td3":
             a = self._unit(self.actor.apply(actor_params, o, g))
-            q1 = self._q(critic_params, o, g, a)[0]
+            q1 = self._q1(critic_params, o, g, a)
             loss = -jnp.mean(q1) + hparams["action_l2"] * jnp.mean(jnp.square(a))
             return loss, jnp.zeros(o.shape[:-1])
         a, logp = self.actor.apply(actor_params, o, g).sample_and_log_prob(seed=key)

@@ -73,26 +73,30 @@ class LowPrecisionDense(nn.Module):
 
     features: int
     dtype: Any = jnp.bfloat16
+    float32_inputs: bool = False  # matmul in float32, only its result cast to dtype
 
     @nn.compact
     def __call__(self, x):
         kernel = self.param("kernel", nn.initializers.lecun_normal(),
                             (x.shape[-1], self.features), jnp.float32)
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
-        y = jnp.dot(x.astype(self.dtype), kernel.astype(self.dtype))
+        if self.float32_inputs:
+            y = jnp.dot(x.astype(jnp.float32), kernel).astype(self.dtype)
+        else:
+            y = jnp.dot(x.astype(self.dtype), kernel.astype(self.dtype))
         return _add_bias(y, bias)
 
 
 class MLP(nn.Module):
     """ReLU multilayer perceptron: `hidden` sizes, then a linear layer of `out_size` units.
 
-    ``dtype`` (``jnp.float32`` or ``jnp.bfloat16``) is the computation dtype of the hidden
-    layers after the first (``LowPrecisionDense``): their inputs, kernels and activations, so
-    bfloat16 halves the bytes the large (B, 256) activations and their gradients move.
-    Parameters stay float32 with the same names and initial values either way. The first layer
-    (its inputs are raw observations, goals and actions, which bfloat16 would round to steps of
-    ~0.016 near 3) and the output layer (Q values: a Q of -40 would have steps of 0.25) always
-    compute in float32."""
+    ``dtype`` (``jnp.float32`` or ``jnp.bfloat16``) is the dtype of the hidden activations
+    (``LowPrecisionDense``): bfloat16 halves the bytes the large (B, 256) activations and
+    their gradients move. The hidden layers after the first also multiply in it; the first
+    multiplies in float32 and casts its result (its inputs are raw observations, goals and
+    actions, which bfloat16 would round to steps of ~0.016 near 3); the output layer computes
+    in float32 (Q values: a Q of -40 would have steps of 0.25 in bfloat16). Parameters stay
+    float32 with the same names and initial values either way."""
 
     hidden: Sequence[int]
     out_size: int
@@ -102,10 +106,11 @@ class MLP(nn.Module):
     def __call__(self, x):
         low = jnp.dtype(self.dtype) != jnp.dtype(jnp.float32)
         for i, width in enumerate(self.hidden):
-            if low and i > 0:
-                x = nn.relu(LowPrecisionDense(width, self.dtype, name=f"Dense_{i}")(x))
+            if low:
+                x = nn.relu(LowPrecisionDense(width, self.dtype, float32_inputs=i == 0,
+                                              name=f"Dense_{i}")(x))
             else:
-                x = nn.relu(nn.Dense(width, name=f"Dense_{i}")(x)).astype(self.dtype)
+                x = nn.relu(nn.Dense(width, name=f"Dense_{i}")(x))
         return nn.Dense(self.out_size, name=f"Dense_{len(self.hidden)}")(x.astype(jnp.float32))
 
 

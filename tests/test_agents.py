@@ -330,6 +330,26 @@ def test_probe_chain_learns_analytic_q_and_temporal_distance(kind, dtype):
                                                          jnp.dtype(jnp.int32)}, dtype
 
 
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_td3_actor_step_reads_q1_without_the_second_head(dtype):
+    """``_q1`` equals the twin critic's first head, and the TD3 actor loss's gradient program
+    never runs the twin ensemble (no matmul batched over the 2 heads)."""
+    agent = make_agent("td3", OBS, ACT, LOW, HIGH, hidden=HIDDEN, activation_dtype=dtype)
+    state = agent.init(jax.random.PRNGKey(3))
+    b = hand_batch(jax.random.PRNGKey(4))
+    a = jax.random.uniform(jax.random.PRNGKey(5), (B, ACT), minval=-1, maxval=1)
+    np.testing.assert_allclose(agent._q1(state.critic_params, b.obs, b.goal, a),  # to an ulp:
+                               agent._q(state.critic_params, b.obs, b.goal, a)[0],  # one matmul
+                               rtol=1e-6, atol=1e-6)  # against the batched pair
+    hp = hparams("td3")
+    grad = jax.make_jaxpr(jax.grad(lambda p: agent.actor_loss(
+        p, state.critic_params, state.log_alpha, b.obs, b.goal, None, hp)[0]))(
+        state.actor_params)
+    dots = [e for e in _eqns(grad.jaxpr) if e.primitive.name == "dot_general"]
+    assert dots and all(2 not in e.invars[0].aval.shape[:-2] for e in dots), [
+        e.invars[0].aval.shape for e in dots]
+
+
 def _eqns(jaxpr):
     """Every equation of a jaxpr and of the jaxprs nested in it, in order."""
     from jax.extend.core import jaxprs_in_params
@@ -342,7 +362,8 @@ def _eqns(jaxpr):
 @pytest.mark.parametrize("kind", ["td3", "sac"])
 def test_activation_dtype_sets_the_hidden_matmuls_only(kind):
     """activation_dtype bfloat16: the hidden-layer matmuls after the first take bfloat16
-    operands; the first and the output layer float32 ones; outputs are float32; parameters
+    operands; the first and the output layer float32 ones, the first's result cast to
+    bfloat16 at once; outputs are float32; parameters
     have the same names and initial values as with float32; and no gradient sum over the
     batch (the bias gradients) runs in bfloat16."""
     hidden = (16, 16, 16)
@@ -360,6 +381,11 @@ def test_activation_dtype_sets_the_hidden_matmuls_only(kind):
             in_dt = [tuple(v.aval.dtype for v in e.invars) for e in dots]
             f32, low = (jnp.dtype(jnp.float32),) * 2, (jnp.dtype(hidden_dt),) * 2
             assert in_dt == [f32] + [low] * (len(hidden) - 1) + [f32], (dtype, in_dt)
+            # the first layer's result is already in the activation dtype
+            assert dots[0].outvars[0].aval.dtype == jnp.float32, dots[0]
+            conv = [e for e in _eqns(jaxpr.jaxpr) if e.primitive.name == "convert_element_type"
+                    and e.invars[0] is dots[0].outvars[0]]
+            assert (dtype == "float32") == (not conv), (dtype, conv)
             leaves = jax.tree.leaves(out, is_leaf=lambda x: hasattr(x, "dtype"))
             assert all(getattr(x, "dtype", jnp.float32) == jnp.float32 for x in leaves), out
         loss = lambda p: jnp.sum(agent.critic.apply(p, o, o, a))

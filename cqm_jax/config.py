@@ -76,7 +76,7 @@ class Config:
     # computation dtype of the actor's and critics' hidden layers after the first (ours;
     # static): "float32" or "bfloat16" (parameters, Adam, the first and output layers, losses,
     # targets and bias-gradient sums stay float32; networks.MLP). Why: a 16-member PointNMaze chunk keeps the H100 busy all the time and its
-    # agent update moves ~0.8 GB per member (XLA cost analysis), so at 16 members it is bound by
+    # agent update moves ~0.7 GB per member (XLA cost analysis, benchmarks/update_cost.py), so at 16 members it is bound by
     # memory bandwidth, and bfloat16 activations halve the largest tensors it moves.
     activation_dtype: str = "float32"
     # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)

@@ -73,17 +73,16 @@ class LowPrecisionDense(nn.Module):
 
     features: int
     dtype: Any = jnp.bfloat16
-    float32_inputs: bool = False  # matmul in float32, only its result cast to dtype
+    float32_inputs: bool = False  # matmul and bias in float32, only the result cast to dtype
 
     @nn.compact
     def __call__(self, x):
         kernel = self.param("kernel", nn.initializers.lecun_normal(),
                             (x.shape[-1], self.features), jnp.float32)
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
-        if self.float32_inputs:
-            y = jnp.dot(x.astype(jnp.float32), kernel).astype(self.dtype)
-        else:
-            y = jnp.dot(x.astype(self.dtype), kernel.astype(self.dtype))
+        if self.float32_inputs:  # one rounding: matmul and bias in float32, then the cast
+            return _add_bias(jnp.dot(x.astype(jnp.float32), kernel), bias).astype(self.dtype)
+        y = jnp.dot(x.astype(self.dtype), kernel.astype(self.dtype))
         return _add_bias(y, bias)
 
 
@@ -147,7 +146,7 @@ class TwinCritic(nn.Module):
             in_axes=None,
             out_axes=0,
             axis_size=2,
-        )(self.hidden, 1, self.dtype)
+        )(self.hidden, 1, self.dtype, name="VmapMLP_0")  # the name Agent._q1 reads
         return heads(x)[..., 0]
 
 

@@ -338,16 +338,18 @@ def test_td3_actor_step_reads_q1_without_the_second_head(dtype):
     state = agent.init(jax.random.PRNGKey(3))
     b = hand_batch(jax.random.PRNGKey(4))
     a = jax.random.uniform(jax.random.PRNGKey(5), (B, ACT), minval=-1, maxval=1)
-    np.testing.assert_allclose(agent._q1(state.critic_params, b.obs, b.goal, a),  # to an ulp:
-                               agent._q(state.critic_params, b.obs, b.goal, a)[0],  # one matmul
-                               rtol=1e-6, atol=1e-6)  # against the batched pair
+    tol = 1e-6 if dtype == "float32" else 1e-2  # a single matmul against the batched pair:
+    np.testing.assert_allclose(agent._q1(state.critic_params, b.obs, b.goal, a),  # another
+                               agent._q(state.critic_params, b.obs, b.goal, a)[0],  # order
+                               rtol=tol, atol=tol)
     hp = hparams("td3")
     grad = jax.make_jaxpr(jax.grad(lambda p: agent.actor_loss(
         p, state.critic_params, state.log_alpha, b.obs, b.goal, None, hp)[0]))(
         state.actor_params)
     dots = [e for e in _eqns(grad.jaxpr) if e.primitive.name == "dot_general"]
-    assert dots and all(2 not in e.invars[0].aval.shape[:-2] for e in dots), [
-        e.invars[0].aval.shape for e in dots]
+    # the twin ensemble would show as matmuls batched over the heads
+    batch = [e.params["dimension_numbers"][1] for e in dots]
+    assert dots and all(b == ((), ()) for b in batch), batch
 
 
 def _eqns(jaxpr):
@@ -381,11 +383,11 @@ def test_activation_dtype_sets_the_hidden_matmuls_only(kind):
             in_dt = [tuple(v.aval.dtype for v in e.invars) for e in dots]
             f32, low = (jnp.dtype(jnp.float32),) * 2, (jnp.dtype(hidden_dt),) * 2
             assert in_dt == [f32] + [low] * (len(hidden) - 1) + [f32], (dtype, in_dt)
-            # the first layer's result is already in the activation dtype
-            assert dots[0].outvars[0].aval.dtype == jnp.float32, dots[0]
-            conv = [e for e in _eqns(jaxpr.jaxpr) if e.primitive.name == "convert_element_type"
-                    and e.invars[0] is dots[0].outvars[0]]
-            assert (dtype == "float32") == (not conv), (dtype, conv)
+            # every hidden activation (the ReLUs, the first layer's included) is in the
+            # activation dtype
+            relus = [e for e in _eqns(jaxpr.jaxpr) if e.primitive.name == "max"]
+            assert len(relus) == len(hidden), relus
+            assert all(e.outvars[0].aval.dtype == hidden_dt for e in relus), (dtype, relus)
             leaves = jax.tree.leaves(out, is_leaf=lambda x: hasattr(x, "dtype"))
             assert all(getattr(x, "dtype", jnp.float32) == jnp.float32 for x in leaves), out
         loss = lambda p: jnp.sum(agent.critic.apply(p, o, o, a))

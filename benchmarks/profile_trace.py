@@ -122,8 +122,8 @@ def hlo_index(text: str, prefer: str = "cqm_jax") -> dict:
     """What each instruction of an optimized HLO module (``compiled.as_text()``) is, keyed by
     its kernel name (``kernel_key``): opcode, result shape, the jax op_name of its metadata and
     its source (the innermost three frames in files whose path contains ``prefer``, from XLA's
-    stack-frame tables, or the older source_file/source_line metadata). A fusion also lists the distinct
-    op_names inside the computation it calls (up to 4)."""
+    stack-frame tables, or the older source_file/source_line metadata). A fusion also lists the
+    distinct op_names inside the computation it calls (up to 4)."""
     tables = _frame_tables(text)
     comp_ops, index, comp = {}, {}, None
     for line in text.splitlines():
@@ -153,8 +153,7 @@ def hlo_index(text: str, prefer: str = "cqm_jax") -> dict:
             opcode=op.group("op"), shape=rest[:op.start("op")].strip(), op_name=op_name,
             source=source, calls=calls.group(1) if calls else "")
     for row in index.values():
-        row["inner_ops"] = comp_ops.get(row.pop("calls"), [])[:4] if row.get("calls") else []
-        row.pop("calls", None)
+        row["inner_ops"] = comp_ops.get(row.pop("calls"), [])[:4]
     return index
 
 
@@ -165,7 +164,7 @@ def summarise(events: list[dict], top: int, index: dict | None = None) -> dict:
     identical fusions under one kernel name), else by its kernel name; a top row's ``hlo`` is
     the instruction that took most of its time."""
     by_name = collections.defaultdict(lambda: [0, 0.0])
-    by_name_op = collections.defaultdict(float)
+    by_name_op = collections.defaultdict(lambda: collections.defaultdict(float))
     by_source = collections.defaultdict(float)
     for e in events:
         dur = float(e["dur"])  # microseconds
@@ -177,7 +176,8 @@ def summarise(events: list[dict], top: int, index: dict | None = None) -> dict:
         op = (e.get("args") or {}).get("hlo_op") or ""
         key = kernel_key(op) if op and kernel_key(op) in index else kernel_key(e["name"])
         w = index.get(key)
-        by_name_op[(e["name"], key if w else "")] += dur
+        if w:
+            by_name_op[e["name"]][key] += dur
         by_source[(w["source"] or w["op_name"] or "(no source in the HLO metadata)") if w else
                   "(not in the HLO: library kernel or runtime)"] += dur
     total = sum(v[1] for v in by_name.values()) or 1.0
@@ -188,11 +188,11 @@ def summarise(events: list[dict], top: int, index: dict | None = None) -> dict:
     top_rows = []
     for n, (c, d) in rows[:top]:
         r = dict(name=n, count=c, total_ms=d / 1e3, share=d / total)
-        ops = sorted(((t, k) for (name, k), t in by_name_op.items() if name == n and k),
-                     reverse=True)
+        ops = by_name_op.get(n)
         if ops:
-            r["hlo"] = dict(index[ops[0][1]], instruction=ops[0][1],
-                            instructions=len(ops), share_of_row=ops[0][0] / d if d else 0.0)
+            main_op = max(ops, key=ops.get)
+            r["hlo"] = dict(index[main_op], instruction=main_op, instructions=len(ops),
+                            share_of_row=ops[main_op] / d if d else 0.0)
         top_rows.append(r)
     return dict(
         total_ms=total / 1e3, distinct_names=len(by_name), top=top_rows,

@@ -5,8 +5,8 @@
 #            one, same machine (issue goal: at most 2x);
 #   bf16     16 members with `matmul_precision: bf16` (bf16 inputs, f32 accumulation);
 #   tf32     16 members with `matmul_precision: tf32` (TF32 tensor cores), both against the
-#            default 16-member row (JAX's default: at 16 seeds a bare TD3 update ran at about the
-#            float32 non-tensor-core peak, ../shared/STACK.md);
+#            default 16-member row (session 6, H100: -2 % and +3 %; JAX's default already runs
+#            float32 matmuls on TF32 tensor cores there);
 #   bf16act  16 members with `activation_dtype: bfloat16` (the hidden layers' activations in
 #            bfloat16: the 16-member program is bound by memory bandwidth, session 6);
 #   noautotune  1 member with XLA's GPU autotuning off (`--xla_gpu_autotune_level=0`): how much
@@ -40,7 +40,6 @@ for lever in $levers; do
     bf16act) timeout "$t" "${speed[@]}" --seeds 16 --set activation_dtype=bfloat16 --out "$out/levers_bf16act.json" 2>&1 | quiet ;;
     noautotune) XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0" timeout "$t" \
         "${speed[@]}" --seeds 1 --out "$out/levers_noautotune.json" 2>&1 | quiet ;;
-    *) echo "unknown lever '$lever' (LEVERS: default bf16act bf16 tf32 noautotune)" >&2; exit 2 ;;
   esac
 done
 python3 - "$out" <<'PY'

@@ -73,11 +73,12 @@ class Config:
     # change the trainer's speed by -2 % and +3 %: JAX's default already runs float32 matmuls
     # on TF32 tensor cores there.
     matmul_precision: str = "default"
-    # computation dtype of the actor's and critics' hidden layers after the first (ours;
-    # static): "float32" or "bfloat16" (parameters, Adam, the first and output layers, losses,
-    # targets and bias-gradient sums stay float32; networks.MLP). Why: a 16-member PointNMaze chunk keeps the H100 busy all the time and its
-    # agent update moves ~0.7 GB per member (XLA cost analysis, benchmarks/update_cost.py), so at 16 members it is bound by
-    # memory bandwidth, and bfloat16 activations halve the largest tensors it moves.
+    # dtype of the actor's and critics' hidden activations (ours; static): "float32" or
+    # "bfloat16" (parameters, Adam, the first layer's matmul, the output layers, losses,
+    # targets and bias-gradient sums stay float32; networks.MLP). Why: a 16-member PointNMaze
+    # chunk keeps the H100 busy all the time and its agent update moves ~0.7 GB per member
+    # (XLA cost analysis, benchmarks/update_cost.py), so at 16 members it is bound by memory
+    # bandwidth, and bfloat16 activations halve the largest tensors it moves.
     activation_dtype: str = "float32"
     # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)
     encoder_features: int = 50

@@ -16,8 +16,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
-import numbers
 import json
+import numbers
 import os
 import signal
 import sys

@@ -448,30 +448,19 @@ BAD = [  # (override, field, value as it must appear in the message)
 ]
 
 
+def _eqns(jaxpr):
+    """Every equation of a (closed) jaxpr and of all the jaxprs nested in it, in order."""
+    from jax.extend import core as jcore
+    for eqn in getattr(jaxpr, "jaxpr", jaxpr).eqns:
+        yield eqn
+        for sub in jcore.jaxprs_in_params(eqn.params):
+            yield from _eqns(sub)
+
+
 def _dot_precisions(jaxpr):
     """The ``precision`` of every dot_general / conv in a jaxpr and all its sub-jaxprs."""
-    from jax.extend import core as jcore
-    out = []
-
-    def subs(v):
-        if isinstance(v, jcore.ClosedJaxpr):
-            yield v.jaxpr
-        elif isinstance(v, jcore.Jaxpr):
-            yield v
-        elif isinstance(v, (tuple, list)):
-            for x in v:
-                yield from subs(x)
-
-    def walk(j):
-        for eqn in j.eqns:
-            if eqn.primitive.name in ("dot_general", "conv_general_dilated"):
-                out.append(str(eqn.params["precision"]))
-            for v in eqn.params.values():
-                for sub in subs(v):
-                    walk(sub)
-
-    walk(jaxpr.jaxpr)
-    return out
+    return [str(e.params["precision"]) for e in _eqns(jaxpr)
+            if e.primitive.name in ("dot_general", "conv_general_dilated")]
 
 
 def test_matmul_precision_reaches_every_matmul_of_a_chunk(trainer):
@@ -502,21 +491,11 @@ def test_activation_dtype_reaches_the_agent_networks_of_a_chunk(trainer, env):
     graph critic's hidden layers, forward and backward) take bfloat16 operands; the
     rest (output layers, VQ-VAE, KDE, distances) keep theirs, and the chunk has the same
     matmuls as with float32."""
-    from jax.extend import core as jcore
-
     from cqm_jax.trainer import hparams_from_config, make_train
 
     def dot_dtypes(jaxpr):
-        out = []
-
-        def walk(j):
-            for eqn in j.eqns:
-                if eqn.primitive.name == "dot_general":
-                    out.append(tuple(str(v.aval.dtype) for v in eqn.invars))
-                for sub in jcore.jaxprs_in_params(eqn.params):
-                    walk(sub)
-        walk(jaxpr.jaxpr)
-        return collections.Counter(out)
+        return collections.Counter(tuple(str(v.aval.dtype) for v in e.invars)
+                                   for e in _eqns(jaxpr) if e.primitive.name == "dot_general")
 
     state = jax.eval_shape(trainer.init, jax.random.key(0))
     hp = {k: jax.numpy.broadcast_to(v, (trainer.n_members,))

@@ -57,7 +57,7 @@ def main():
         print(f"iteration {it}: active codes {row['active_codes']} perplexity "
               f"{row['perplexity']} recon {row['recon']} ({row['seconds']:.0f} s)", flush=True)
     save_results(args.out, rows, preset=args.preset, overrides=overrides, members=n,
-                 early_resample=cfg.early_resample)
+                 early_resample=cfg.early_resample, vq_data_init=cfg.vq_data_init)
 
 
 if __name__ == "__main__":

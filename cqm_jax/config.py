@@ -24,7 +24,7 @@ CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file
 TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "policy_noise",
           "noise_clip", "action_l2", "sac_alpha_lr", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
           "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only", "early_resample",
-          "waypoint_radius", "curriculum", "use_graph", "planning", "goal_convergence")
+          "vq_data_init", "waypoint_radius", "curriculum", "use_graph", "planning", "goal_convergence")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
@@ -68,8 +68,8 @@ class Config:
     # matmul and conv precision of every network inside the trainer (ours; static). "default":
     # JAX's choice; "bf16": bfloat16 inputs with float32 accumulation (XLA's BF16_BF16_F32 dot
     # algorithm); "tf32": TF32 tensor cores (TF32_TF32_F32; GPUs only, XLA's CPU backend has
-    # no such algorithm); "f32": true float32 (F32_F32_F32). The KDE's kernel matrix keeps
-    # HIGHEST whatever this is. Measured on an H100 (session 6): at 16 members tf32 and bf16
+    # no such algorithm); "f32": true float32 (F32_F32_F32). The KDE's kernel matrix and the
+    # VQ-VAE's nearest-code distances keep HIGHEST whatever this is. Measured on an H100 (session 6): at 16 members tf32 and bf16
     # change the trainer's speed by -2 % and +3 %: JAX's default already runs float32 matmuls
     # on TF32 tensor cores there.
     matmul_precision: str = "default"
@@ -130,6 +130,12 @@ class Config:
     # seed whose VQ used 1 code until the first rebuild needed 192k env steps to 0.9; with 1
     # every seed passed 0.9 by 72k.
     early_resample: float = 1.0
+    # 1 (ours, the default since session 7): before the first iteration's VQ updates the codebook
+    # is set to encoder outputs of that iteration's observations (VQVAE.init_codebook_from_data)
+    # instead of starting from N(0, 1); 0: N(0, 1), as before. Why: from N(0, 1) every member's
+    # first AntUMaze iteration on an H200 used 1-2 codes, and one seed's encoder collapsed onto
+    # one code for the whole run (benchmarks/results/antumaze_h200_session7).
+    vq_data_init: float = 1.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")
     use_graph: float = 1.0  # 0: direct TemporalDist instead of geodesic ("without graph")
@@ -320,7 +326,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     for f in ("actor_lr", "critic_lr", "vq_lr", "sac_alpha_lr", "kde_bandwidth"):
         need(getattr(cfg, f) > 0, f, "must be positive")
     for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only",
-              "early_resample"):
+              "early_resample", "vq_data_init"):
         need(0 <= getattr(cfg, f) <= 1, f, "must lie in [0, 1]")
     for f in SWITCHES:
         need(getattr(cfg, f) in (0, 1), f, "must be 0 or 1 (false or true)")

@@ -14,9 +14,11 @@ One CQM iteration (paper Algorithm 1, SPEC section 2) for the E parallel envs of
      visited codes;
   5. every M iterations: refit alpha (Eq. 6, KDE KL), resample dead codes, rebuild the graph
      (Alg. 2 + edges + Floyd-Warshall), reset the visit counts;
-  6. gradient steps: agent critic/actor + graph critic (``Baseline.update_steps``) and VQ-VAE;
-     after the first iteration's, with ``early_resample`` on (ours, on by default), the codes
-     those VQ steps left unused are re-drawn from data (``_early_resample``).
+  6. gradient steps: agent critic/actor + graph critic (``Baseline.update_steps``) and VQ-VAE.
+     Before the first iteration's VQ steps, with ``vq_data_init`` on (ours, on by default), the
+     codebook is set to encoder outputs of that iteration's data (``_vq_data_init``); after
+     them, with ``early_resample`` on (ours, on by default), the codes those VQ steps left
+     unused are re-drawn from data (``_early_resample``).
 
 Because the evaluation episodes share step 3's rollout, they measure the agent and graph as
 they are at the start of the iteration, i.e. after the previous iteration's steps 5-6: the
@@ -470,10 +472,21 @@ class Trainer:
         codebook starts from data instead of N(0, 1); off, the first resample is the first
         rebuild's. On an H100, a seed whose first iteration used 1-2 of the 128 codes stayed
         behind in both PointNMaze runs of sessions 2 and 4 (every seed used 2-27 then)."""
-        redrawn = self._resample_codes(m, vq, jax.random.fold_in(key, 1),
-                                       jax.random.fold_in(key, 2))
+        k_obs, k_draw = jax.random.split(key)
+        redrawn = self._resample_codes(m, vq, k_obs, k_draw)
         on = graph_lib.switch_on(hp["early_resample"])
         return jax.tree.map(lambda a, b: jnp.where(on, a, b), redrawn, vq)
+
+    def _vq_data_init(self, m: MemberState, vq, key, hp):
+        """``vq_data_init`` (ours; a traced 0/1, on when > 0.5), run before the first
+        iteration's VQ updates: the codebook becomes encoder outputs of up to 4,096 (``kde_samples``)
+        observations of that iteration (``VQVAE.init_codebook_from_data``), the running input
+        statistics merged from them first. Off: the N(0, 1) codebook of ``VQVAE.init``."""
+        k_obs, k_draw = jax.random.split(key)
+        recent, _ = self._recent(m, k_obs, min(self.cfg.kde_samples, 4096))
+        drawn = self.vq.init_codebook_from_data(vq, recent, k_draw)
+        on = graph_lib.switch_on(hp["vq_data_init"])
+        return jax.tree.map(lambda a, b: jnp.where(on, a, b), drawn, vq)
 
     def _vq_updates(self, m: MemberState, key, hp):
         cfg = self.cfg
@@ -529,8 +542,13 @@ class Trainer:
         agent, upd = self.baseline.update_steps(m.agent, m.buffer, k_upd, hp, n_upd,
                                                 cfg.batch_size, first_step=it * n_upd,
                                                 schedule=cfg.update_schedule)
+        # three independent streams: fold_in(k, i) equals split(k, U)[i], so keys folded from
+        # the updates' key would repeat update i's batch (the review's find, session 7)
+        k_vq, k_vq_init, k_vq_resample = jax.random.split(k_vq, 3)
+        m = m.replace(vq=jax.lax.cond(it == 0, lambda v: self._vq_data_init(m, v, k_vq_init, hp),
+                                      lambda v: v, m.vq))
         vq, vq_met = self._vq_updates(m, k_vq, hp)
-        vq = jax.lax.cond(it == 0, lambda v: self._early_resample(m, v, k_vq, hp),
+        vq = jax.lax.cond(it == 0, lambda v: self._early_resample(m, v, k_vq_resample, hp),
                           lambda v: v, vq)
         m = m.replace(key=key, agent=agent, vq=vq, last_goals=goals, last_is_final=is_final)
         if self.image:

@@ -102,15 +102,27 @@ class VQVAE:
             return x * self._std(state) + state.obs_mean
         return x * self.obs_scale + self.obs_shift
 
-    def _merge_stats(self, state, obs):
+    def _merge_stats(self, state, obs, mask=None):
+        """Chan's merge of the batch's mean/variance (of the rows ``mask`` marks) into the
+        running statistics; a batch with no marked row leaves them as they are."""
         x = obs.reshape(-1, obs.shape[-1]).astype(jnp.float32)
-        nb = jnp.asarray(x.shape[0], jnp.float32)
-        mb, vb = jnp.mean(x, 0), jnp.var(x, 0)
+        if mask is None:
+            nb, mb, vb = jnp.asarray(x.shape[0], jnp.float32), jnp.mean(x, 0), jnp.var(x, 0)
+        else:
+            w = mask.reshape(-1).astype(jnp.float32)[:, None]
+            nb = jnp.sum(w)
+            mb = jnp.sum(x * w, 0) / jnp.maximum(nb, 1.0)
+            vb = jnp.sum(((x - mb) ** 2) * w, 0) / jnp.maximum(nb, 1.0)
         n = state.obs_count + nb
+        safe_n = jnp.maximum(n, 1.0)
         delta = mb - state.obs_mean
-        mean = state.obs_mean + delta * nb / n
-        m2 = state.obs_var * state.obs_count + vb * nb + delta ** 2 * state.obs_count * nb / n
-        return state.replace(obs_mean=mean, obs_var=m2 / n, obs_count=n)
+        mean = state.obs_mean + delta * nb / safe_n
+        m2 = state.obs_var * state.obs_count + vb * nb + delta ** 2 * state.obs_count * nb / safe_n
+        if mask is None:
+            return state.replace(obs_mean=mean, obs_var=m2 / safe_n, obs_count=n)
+        some = nb > 0
+        return state.replace(obs_mean=jnp.where(some, mean, state.obs_mean),
+                             obs_var=jnp.where(some, m2 / safe_n, state.obs_var), obs_count=n)
 
     # --- pure API -----------------------------------------------------------------------
     def init(self, key: jax.Array) -> VQState:
@@ -133,7 +145,12 @@ class VQVAE:
         return self.encoder_net.apply(params["enc"], self._normalize(state, obs))
 
     def _nearest(self, codebook, z):
-        d2 = (jnp.sum(z ** 2, -1, keepdims=True) - 2 * z @ codebook.T
+        # float32 at full precision: on GPUs the default f32 matmul runs on TF32 tensor cores
+        # (10-bit mantissa), whose error in the expanded ||z||^2 - 2 z.e + ||e||^2 swamps the
+        # gaps between nearby codes, so the assignment (and the resampling's d^2) would be
+        # noise once encoder outputs cluster. The matmul is (B, D) x (D, K): cheap.
+        cross = jnp.matmul(z, codebook.T, precision=jax.lax.Precision.HIGHEST)
+        d2 = (jnp.sum(z ** 2, -1, keepdims=True) - 2 * cross
               + jnp.sum(codebook ** 2, -1))
         return jnp.argmin(d2, -1).astype(jnp.int32), jnp.maximum(jnp.min(d2, -1), 0.0)
 
@@ -210,6 +227,54 @@ class VQVAE:
                             codebook=ema_sum / smoothed[:, None], ema_count=ema_count,
                             ema_sum=ema_sum, usage=state.usage + counts, step=state.step + 1)
         return new, metrics
+
+    def init_codebook_from_data(self, state: VQState, obs: jax.Array, key: jax.Array,
+                                obs_mask: jax.Array | None = None) -> VQState:
+        """Data-dependent codebook initialisation (ours; the paper does not say how its codebook
+        starts): merge ``obs`` into the running input statistics (``normalizer="running"``),
+        then set the K codes to phi(o) of K of the observations drawn uniformly without
+        replacement (Gumbel top-k over the valid rows of ``obs_mask``; a row equal to an earlier
+        one, as a sample drawn with replacement has, counts once; with fewer distinct valid rows
+        than K the draws repeat). EMA counts restart at 1 with sums equal to the codes, and
+        ``usage`` is reset; network parameters and the Adam state are untouched. With no valid
+        row the state comes back unchanged.
+
+        Why: from ``init``'s N(0, 1) codebook (norm ~ sqrt(D)) an untrained encoder's outputs,
+        all near 0, share one nearest code (the one of least norm), so the first updates train
+        a one-code VQ, whose commitment term contracts the encoder onto that code; resampling
+        later redraws codes around a collapsed encoder (an AntUMaze seed on an H200 used one
+        code for a whole run, ``benchmarks/results/antumaze_h200_session7``).
+        """
+        n = obs.shape[0]
+        if obs.shape[1:] != self.obs_shape:
+            raise ValueError(f"obs must be (N, {self.obs_shape}), got {obs.shape}")
+        valid = jnp.ones((n,), bool) if obs_mask is None else obs_mask.astype(bool)
+        k_proj, k_draw = jax.random.split(key)
+        # repeats: equal rows have equal random projections (distinct ones almost never do);
+        # after sorting, a row whose projection equals its predecessor's is a repeat
+        flat = obs.reshape(n, -1).astype(jnp.float32)
+        proj = jnp.matmul(flat, jax.random.normal(k_proj, (flat.shape[1],)),
+                          precision=jax.lax.Precision.HIGHEST)
+        proj = jnp.where(valid, proj, jnp.inf)
+        order = jnp.argsort(proj)
+        sorted_proj = proj[order]
+        repeat_sorted = jnp.concatenate([jnp.zeros((1,), bool), sorted_proj[1:] == sorted_proj[:-1]])
+        distinct = valid & ~jnp.zeros((n,), bool).at[order].set(repeat_sorted)
+        new = state
+        if self.normalizer == "running":  # the valid rows only (a partly filled buffer pads)
+            new = self._merge_stats(new, obs, valid)
+        z = self.encode(new, obs)  # (N, D)
+        k = self.num_codes
+        logits = jnp.where(distinct, 0.0, -jnp.inf)
+        draws = jax.lax.top_k(logits + jax.random.gumbel(k_draw, (n,)), min(k, n))[1]
+        n_distinct = jnp.maximum(jnp.sum(distinct), 1)
+        # with fewer distinct valid rows than codes, cycle over those draws (they come first)
+        pick = draws[jnp.mod(jnp.arange(k), jnp.minimum(n_distinct, draws.shape[0]))]
+        codebook = z[pick]
+        new = new.replace(codebook=codebook, ema_sum=codebook,
+                          ema_count=jnp.ones_like(state.ema_count),
+                          usage=jnp.zeros_like(state.usage))
+        return jax.tree.map(lambda a, b: jnp.where(jnp.any(valid), a, b), new, state)
 
     def resample_dead_codes(self, state: VQState, recent_obs: jax.Array, key: jax.Array,
                             obs_mask: jax.Array | None = None,

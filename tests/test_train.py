@@ -314,6 +314,31 @@ def test_early_resample_redraws_only_the_unused_codes(trainer):
     assert float(np.sum(np.asarray(out[1.0].usage))) == 0.0
 
 
+def test_vq_data_init_draws_the_codebook_from_recent_encodings(trainer):
+    """``vq_data_init`` on: every code becomes the encoding of a distinct recent observation
+    (after merging their statistics), so a batch of them uses every code; off: the VQ state
+    comes back bitwise unchanged. The chunk runs it in its first iteration only."""
+    from cqm_jax.trainer import hparams_from_config
+
+    state = jax.jit(trainer.init)(jax.random.key(0))
+    m = jax.tree.map(lambda x: x[0], state.members)
+    obs = m.vq_buffer.obs
+    m = m.replace(vq_buffer=m.vq_buffer.replace(
+        obs=3.0 * jax.random.normal(jax.random.key(1), obs.shape, obs.dtype),
+        size=jax.numpy.int32(obs.shape[0])))
+    out = {}
+    for flag in (0.0, 1.0):
+        hp = hparams_from_config(trainer.cfg.replace(vq_data_init=flag))
+        out[flag] = jax.jit(trainer._vq_data_init)(m, m.vq, jax.random.key(2), hp)
+    assert_same_state(out[0.0], m.vq)
+    new = out[1.0]
+    assert float(new.obs_count) > 0 and not np.allclose(np.asarray(new.obs_var), 1.0)
+    z = np.asarray(jax.jit(trainer.vq.encode)(new, m.vq_buffer.obs.reshape(-1, obs.shape[-1])))
+    cb = np.asarray(new.codebook)
+    assert len(np.unique(cb, axis=0)) == trainer.cfg.num_codes
+    assert max(float(np.min(np.abs(z - c).max(1))) for c in cb) < 1e-5  # each an encoding
+
+
 def test_waypoint_test_uses_waypoint_radius_not_success_radius():
     """SPEC step 3: waypoints count as reached within 0.5 in x-y, also in the ant mazes whose
     success radius is 1.0 (until session 5 the trainer used the env's success test)."""
@@ -441,6 +466,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(update_schedule="fast"), "update_schedule", "fast"),
     (dict(fuse_critics="yes"), "fuse_critics", "yes"),
     (dict(early_resample=2.0), "early_resample", "2.0"),
+    (dict(vq_data_init=-1.0), "vq_data_init", "-1.0"),
     (dict(matmul_precision="fp8"), "matmul_precision", "fp8"),
     (dict(activation_dtype="float16"), "activation_dtype", "float16"),
     (dict(waypoint_radius=0.0), "waypoint_radius", "0.0"),
@@ -466,7 +492,8 @@ def _dot_precisions(jaxpr):
 def test_matmul_precision_reaches_every_matmul_of_a_chunk(trainer):
     """``matmul_precision: bf16`` (``tf32``): every matmul traced in a training chunk (agent,
     graph critic, VQ-VAE, distances) carries XLA's BF16_BF16_F32 (TF32_TF32_F32) algorithm,
-    except the KDE's, which asks for HIGHEST itself; the default leaves them to JAX."""
+    except the KDE's and the VQ-VAE's nearest-code distances, which ask for HIGHEST themselves;
+    the default leaves them to JAX."""
     from cqm_jax.trainer import hparams_from_config
 
     state = jax.eval_shape(trainer.init, jax.random.key(0))
@@ -479,6 +506,12 @@ def test_matmul_precision_reaches_every_matmul_of_a_chunk(trainer):
             _dot_precisions(jax.make_jaxpr(tr.train_chunk)(state, hp)))
     kde = {p for p in found["default"] if "HIGHEST" in p}
     assert kde and sum(found["default"].values()) > 50, found["default"]
+    # among the HIGHEST ones, the nearest-code distances: (B, D) x (D, K codes)
+    codes = (trainer.cfg.code_dim, trainer.cfg.num_codes)
+    nearest = [e for e in _eqns(jax.make_jaxpr(trainer.train_chunk)(state, hp))
+               if e.primitive.name == "dot_general" and "HIGHEST" in str(e.params["precision"])
+               and tuple(e.invars[1].aval.shape[-2:]) == codes]
+    assert nearest, "no HIGHEST nearest-code matmul in the chunk"
     assert "BF16_BF16_F32" not in found["default"], found["default"]
     networks = sum(n for p, n in found["default"].items() if p not in kde)
     for name, algo in (("bf16", "BF16_BF16_F32"), ("tf32", "TF32_TF32_F32")):

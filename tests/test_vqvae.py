@@ -124,3 +124,98 @@ def test_bad_arguments_raise():
         make_vqvae(6, normalizer="fixed")
     with pytest.raises(ValueError, match="obs_batch"):
         VQ.update(jax.eval_shape(VQ.init, jax.random.PRNGKey(0)), jnp.zeros((4, 5)), 1e-3)
+
+
+# ant-like observations: 29-d, a little x-y spread, many noisy velocity dims (raw variance
+# dominated by them, as in random AntUMaze rollouts)
+_ANT_SCALE = np.concatenate([[0.4, 0.4], np.full(13, 0.3), np.full(14, 1.5)]).astype(np.float32)
+_ANT_SHIFT = np.concatenate([[0.0, 0.0, 0.75], np.zeros(26)]).astype(np.float32)
+ANT_VQ = make_vqvae(29, num_codes=32, code_dim=64, hidden=(64, 64))
+
+
+def ant_like(key, n):
+    return jnp.asarray(_ANT_SHIFT) + jax.random.normal(key, (n, 29)) * jnp.asarray(_ANT_SCALE)
+
+
+@jax.jit
+def ant_train(state, key):
+    def step(s, k):
+        return ANT_VQ.update(s, ant_like(k, 256), 1e-3)
+    return jax.lax.scan(step, state, jax.random.split(key, 60))
+
+
+def test_init_codebook_from_data_draws_codes_from_encoder_outputs():
+    """The codes become phi(o) of distinct observations, encoded after the observations' stats
+    were merged into the running normaliser; masked rows are never drawn; no valid row leaves
+    the codebook as it was; EMA counts restart at 1, usage at 0, the networks are untouched."""
+    obs = ant_like(jax.random.key(0), 512)
+    mask = jnp.arange(512) < 300
+    state = ANT_VQ.init(jax.random.key(1))
+    init = jax.jit(ANT_VQ.init_codebook_from_data)
+    new = init(state, obs, jax.random.key(2), mask)
+    np.testing.assert_allclose(np.asarray(new.obs_mean), np.asarray(obs[:300]).mean(0), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(new.obs_var), np.asarray(obs[:300]).var(0), rtol=1e-4)
+    assert float(new.obs_count) == 300.0
+    z = np.asarray(jax.jit(ANT_VQ.encode)(new, obs))
+    cb = np.asarray(new.codebook)
+    rows = [int(np.argmin(np.abs(z - c).max(1))) for c in cb]
+    for c, r in zip(cb, rows):
+        np.testing.assert_allclose(c, z[r], atol=1e-5)
+    assert len(set(rows)) == ANT_VQ.num_codes and max(rows) < 300  # distinct, valid rows only
+    np.testing.assert_array_equal(np.asarray(new.ema_sum), cb)
+    assert np.all(np.asarray(new.ema_count) == 1.0) and np.all(np.asarray(new.usage) == 0.0)
+    for a, b in zip(jax.tree.leaves(new.params), jax.tree.leaves(state.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # a fresh VQ quantises these observations to few codes; the data-drawn codebook to all
+    fresh = len(np.unique(np.asarray(jax.jit(ANT_VQ.quantize)(state, obs)[0])))
+    drawn = len(np.unique(np.asarray(jax.jit(ANT_VQ.quantize)(new, obs[:300])[0])))
+    assert drawn == ANT_VQ.num_codes > fresh
+    empty = init(state, obs, jax.random.key(2), jnp.zeros(512, bool))
+    for a, b in zip(jax.tree.leaves(empty), jax.tree.leaves(state)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # a sample drawn with replacement: 40 distinct rows, each 10 times; every one of them is
+    # drawn before any is drawn twice (32 codes, so 32 distinct codes)
+    repeated = jnp.tile(obs[:40], (10, 1))[jax.random.permutation(jax.random.key(3), 400)]
+    rep = init(state, repeated, jax.random.key(4))
+    assert len(np.unique(np.asarray(rep.codebook), axis=0)) == ANT_VQ.num_codes
+    few = init(state, repeated[:200], jax.random.key(5), jnp.isin(
+        jnp.arange(200), jnp.flatnonzero(jnp.all(repeated[:200] == obs[0], 1))))
+    assert len(np.unique(np.asarray(few.codebook), axis=0)) == 1  # one distinct valid row
+    with pytest.raises(ValueError, match="obs must be"):
+        ANT_VQ.init_codebook_from_data(state, obs[:, :6], jax.random.key(2))
+
+
+def test_data_initialised_codebook_does_not_collapse_on_ant_like_data():
+    """From N(0, 1) codes every seed's VQ collapses to one code within a few updates on
+    ant-like data (every AntUMaze member used 1-2 codes in its first iteration on an H200 in
+    session 7); from a data-drawn codebook several codes stay in use after 60 updates and the
+    reconstruction is better."""
+    for seed in range(3):
+        state = ANT_VQ.init(jax.random.key(10 + seed))
+        drawn = ANT_VQ.init_codebook_from_data(state, ant_like(jax.random.key(20 + seed), 1024),
+                                               jax.random.key(30 + seed))
+        _, m0 = ant_train(state, jax.random.key(seed))
+        _, m1 = ant_train(drawn, jax.random.key(seed))
+        a0, a1 = np.asarray(m0["active_codes"]), np.asarray(m1["active_codes"])
+        assert a0[-10:].max() <= 2, a0
+        assert a1[-10:].mean() >= 3, a1  # (isotropic noise: codes still thin out, slower)
+        assert float(m1["recon"][-1]) < float(m0["recon"][-1])
+
+
+def test_nearest_code_distances_use_full_float32_precision():
+    """The code assignment's matmul asks for HIGHEST precision (the default runs on TF32
+    tensor cores on GPUs, which blurs the distances between nearby codes)."""
+    from jax.extend import core as jcore
+    state = ANT_VQ.init(jax.random.key(0))
+    jaxpr = jax.make_jaxpr(ANT_VQ.quantize)(state, ant_like(jax.random.key(1), 8))
+    precisions = []
+
+    def walk(jp):
+        for e in jp.eqns:
+            if e.primitive.name == "dot_general":
+                precisions.append(e.params["precision"])
+            for sub in jcore.jaxprs_in_params(e.params):
+                walk(sub)
+    walk(jaxpr.jaxpr)
+    highest = jax.lax.Precision.HIGHEST
+    assert any(p is not None and all(q == highest for q in p) for p in precisions), precisions

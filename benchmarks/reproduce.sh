@@ -9,8 +9,9 @@
 #       # one program, 20 members: full/seed0..3 and no_curriculum, no_graph, no_planning,
 #       # no_goal_convergence x 4 seeds (the switches are traced; paper Fig. 9)
 #
-# The run directory (checkpoints, TensorBoard) stays in /tmp; OUT gets metrics.jsonl,
-# config.json, summary.json, curves.png, diag.json, diag.png, curves_redrawn.png (8 files at most).
+# The run directory (checkpoints, TensorBoard) stays in /tmp; OUT gets log.txt (this script's
+# output, with the card), metrics.jsonl, config.json, summary.json, curves.png, diag.json,
+# diag.png, curves_redrawn.png: 8 files, the device tool's limit, so add nothing to OUT.
 # Time: TIME_LIMIT_S is train's --time-limit (compile included; no chunk starts that would end
 # past it). After training, the inspection and the plots took 70 s on an H100 (session 6, 4
 # members), so a 10-minute device call fits TIME_LIMIT_S <= 500 (less for 20 members).
@@ -19,7 +20,14 @@ preset=${1:?preset}; seeds=${2:-4}; limit=${3:-500}; out=${4:-results_$preset}; 
 here=$(cd "$(dirname "$0")/.." && pwd)
 run=/tmp/cqm_run_$preset
 rm -rf "$run"; mkdir -p "$out"
+# everything this script prints also goes to OUT/log.txt as it happens (a call cut by its
+# limit still returns it), headed by the card and the commit, so no caller adds files to OUT
+exec > >(tee -a "$out/log.txt") 2>&1
 cd "$here"
+echo "reproduce.sh $preset seeds=$seeds limit=$limit extra: $* | $(date -u +%FT%TZ)"
+echo "card: $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 || true)" \
+  "| jax $(python3 -c 'import jax; print(jax.__version__, jax.devices()[0].device_kind)' 2>/dev/null | tail -1)" \
+  "| commit $(git rev-parse --short HEAD 2>/dev/null || echo '?')"
 rc=0
 python3 -m cqm_jax.train --preset "$preset" --seeds "$seeds" --run-dir "$run" \
   --time-limit "$limit" --no-progress "$@" 2>&1 | grep -v "import warp\|import mujoco_warp" || rc=$?

@@ -82,13 +82,15 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
         start_q = trainer.vq.reconstruct(m.vq, start)
         probes_q = jnp.broadcast_to(start_q, probes.shape).at[:, :2].set(probe_xy)
         probe_d_q = dist(start_q[None], probes_q)
-    d_start = graph_lib.geodesic_from_start(graph, start, dist, hp["use_graph"])
+    # the graph's start as the trainer takes it (state envs: psi(phi(o_0)) with start_landmark)
+    gstart = start if trainer.image else trainer.graph_start(m, hp, start)
+    d_start = graph_lib.geodesic_from_start(graph, gstart, dist, hp["use_graph"])
     eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
     pick = jax.vmap(lambda k: curr_lib.sample_curriculum_goal(
         k, node_states, g.node_mask, d_start, eta, cfg.top_k, hp["reachable_only"])[1])
     idx = pick(jax.random.split(jax.random.fold_in(key, 1), n_picks))
     share = jnp.zeros(g.node_mask.shape[0]).at[jnp.maximum(idx, 0)].add(1.0) / n_picks
-    plan = graph_lib.plan_path(graph, start, goal, dist, cfg.max_waypoints, hp["planning"])
+    plan = graph_lib.plan_path(graph, gstart, goal, dist, cfg.max_waypoints, hp["planning"])
     return {"nodes_xy": env.xy(node_states), "node_mask": g.node_mask, "d_start": d_start,
             "eta": eta, "pick_share": share, "edge_count": jnp.sum(jnp.isfinite(g.edge_dist), 1),
             "plan_xy": env.xy(waypoint_states(plan)), "plan_count": plan.count,

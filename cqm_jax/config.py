@@ -24,7 +24,8 @@ CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file
 TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "policy_noise",
           "noise_clip", "action_l2", "sac_alpha_lr", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
           "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only", "early_resample",
-          "vq_data_init", "waypoint_radius", "curriculum", "use_graph", "planning", "goal_convergence")
+          "vq_data_init", "start_landmark", "waypoint_radius", "curriculum", "use_graph",
+          "planning", "goal_convergence")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
@@ -136,6 +137,13 @@ class Config:
     # first AntUMaze iteration on an H200 used 1-2 codes, and one seed's encoder collapsed onto
     # one code for the whole run (benchmarks/results/antumaze_h200_session7).
     vq_data_init: float = 1.0
+    # 1 (the paper's "add phi(o_0) to the graph", the default since session 7): state envs plan
+    # and take Eq. 5's geodesics from psi(phi(o_0)), the start's own landmark; 0 (ours until
+    # session 7): from o_0 itself. Image envs always use o_0. Why: the critic reads o_0 -> the
+    # first cell of the shortest path (4 steps) 19-67 steps too far (o_0's reset spin against the
+    # landmarks' mean one: a pair it never trained on), from psi(phi(o_0)) 2-13 (H200,
+    # PointSpiralMaze at 440k, session 7, benchmarks/results/pointspiral_h200_session7).
+    start_landmark: float = 1.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")
     use_graph: float = 1.0  # 0: direct TemporalDist instead of geodesic ("without graph")
@@ -326,7 +334,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     for f in ("actor_lr", "critic_lr", "vq_lr", "sac_alpha_lr", "kde_bandwidth"):
         need(getattr(cfg, f) > 0, f, "must be positive")
     for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only",
-              "early_resample", "vq_data_init"):
+              "early_resample", "vq_data_init", "start_landmark"):
         need(0 <= getattr(cfg, f) <= 1, f, "must lie in [0, 1]")
     for f in SWITCHES:
         need(getattr(cfg, f) in (0, 1), f, "must be 0 or 1 (false or true)")

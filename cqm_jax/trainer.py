@@ -4,7 +4,8 @@ One CQM iteration (paper Algorithm 1, SPEC section 2) for the E parallel envs of
 (a seed, or one point of a sweep):
   1. reset; curriculum goal (Eq. 5) from the landmark graph, or with probability alpha the
      final goal; x-y noise on curriculum goals (``goal_noise``);
-  2. plan waypoints on the graph from phi(o_0) to the goal (``graph.plan_path``);
+  2. plan waypoints on the graph from psi(phi(o_0)) (``start_landmark``; images: o_0) to the
+     goal (``graph.plan_path``);
   3. roll out H steps following waypoints (``waypoints.advance_waypoint``), acting with
      exploration; the first ``random_episodes`` episodes act at random. In the same rollout
      (one ``lax.scan`` over 2 E envs, training envs first) run E evaluation episodes on the
@@ -214,16 +215,32 @@ class Trainer:
     def _dist_fn(self, agent_state):
         return lambda a, b: self.agent.temporal_distance(agent_state, a, b)
 
+    def graph_start(self, m: MemberState, hp, obs0):
+        """Where o_0 enters the graph (state envs; any leading dims): with ``start_landmark``
+        on (traced 0/1, default 1) its own landmark psi(phi(o_0)), the paper's "add phi(o_0)
+        to the graph" (Sec. 4.3); off, o_0 itself (ours until session 7).
+
+        Why the landmark: every graph-critic pair it trained on shares one episode's spin and
+        the landmarks carry the codes' mean one, while o_0 has its reset spin, a pair the critic
+        never saw. On an H200 (session 7, PointSpiralMaze at 440k) TemporalDist(o_0 -> the first
+        cell of the shortest path, 4 steps) read 23-71 and from psi(phi(o_0)) 6-17
+        (``benchmarks/inspect_run.py`` probes), and no member had a plan to the final goal.
+        """
+        start = self.vq.reconstruct(m.vq, obs0).astype(obs0.dtype)
+        return jnp.where(graph_lib.switch_on(hp["start_landmark"]), start, obs0)
+
     def _choose_goals(self, m: MemberState, key, hp, obs0, final_goal, random_phase):
         """Step 1: curriculum goal (Eq. 5), final goal with probability alpha (Eq. 6); the
-        final goal for every env without curriculum (``hp["curriculum"]`` 0)."""
+        final goal for every env without curriculum (``hp["curriculum"]`` 0). The geodesics
+        start at ``graph_start(o_0)``."""
         cfg, env = self.cfg, self.env
         n = cfg.num_envs
         k_pick, k_noise, k_mix = jax.random.split(key, 3)
         dist_fn = self._dist_fn(m.agent)
         g = m.graph
         d_start = jax.vmap(lambda o: graph_lib.geodesic_from_start(g, o, dist_fn,
-                                                                   hp["use_graph"]))(obs0)
+                                                                   hp["use_graph"]))(
+            self.graph_start(m, hp, obs0))
         eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
         pick = lambda k, d: curr_lib.sample_curriculum_goal(k, g.nodes, g.node_mask, d, eta, cfg.top_k,
                                                             hp["reachable_only"])
@@ -235,10 +252,12 @@ class Trainer:
         return jnp.where(use_final[:, None], final_goal, goal_c), use_final
 
     def _plan(self, m: MemberState, hp, obs0, goals):
+        """Step 2 for state envs: plans from ``graph_start(o_0)`` to each goal."""
         cfg = self.cfg
         dist_fn = self._dist_fn(m.agent)
         return jax.vmap(lambda o, g: graph_lib.plan_path(
-            m.graph, o, g, dist_fn, cfg.max_waypoints, hp["planning"]))(obs0, goals)
+            m.graph, o, g, dist_fn, cfg.max_waypoints, hp["planning"]))(
+            self.graph_start(m, hp, obs0), goals)
 
     def _reset(self, key, n: int | None = None):
         """``n`` (default ``num_envs``) reset envs with final goals drawn by the env."""

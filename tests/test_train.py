@@ -339,6 +339,35 @@ def test_vq_data_init_draws_the_codebook_from_recent_encodings(trainer):
     assert max(float(np.min(np.abs(z - c).max(1))) for c in cb) < 1e-5  # each an encoding
 
 
+def test_plans_and_eq5_start_from_the_start_landmark(trainer, run_a, restore):
+    """``start_landmark`` on (the default): the planner and Eq. 5's geodesics take
+    psi(phi(o_0)) as the start, i.e. exactly what they return off when handed psi(phi(o_0));
+    off, o_0 itself."""
+    from cqm_jax.trainer import hparams_from_config
+
+    state, _ = restore(run_a[0])
+    m = jax.tree.map(lambda x: x[0], state.members)
+    assert bool(np.any(np.asarray(m.graph.node_mask)))  # a built graph
+    s0 = jax.jit(trainer._reset)(jax.random.key(5))
+    hp1 = hparams_from_config(trainer.cfg)
+    hp0 = hparams_from_config(trainer.cfg.replace(start_landmark=0.0))
+    assert float(hp1["start_landmark"]) == 1.0
+    start = jax.jit(trainer.graph_start)(m, hp1, s0.obs)
+    np.testing.assert_allclose(np.asarray(start),
+                               np.asarray(jax.jit(trainer.vq.reconstruct)(m.vq, s0.obs)))
+    assert not np.allclose(np.asarray(start), np.asarray(s0.obs))
+    np.testing.assert_array_equal(np.asarray(jax.jit(trainer.graph_start)(m, hp0, s0.obs)),
+                                  np.asarray(s0.obs))
+    plan = jax.jit(trainer._plan)
+    assert_same_state(plan(m, hp1, s0.obs, s0.goal), plan(m, hp0, start, s0.goal))
+    with pytest.raises(AssertionError):  # and it matters: from o_0 the plans differ
+        assert_same_state(plan(m, hp1, s0.obs, s0.goal), plan(m, hp0, s0.obs, s0.goal))
+    choose = jax.jit(trainer._choose_goals)
+    k = jax.random.key(6)
+    assert_same_state(choose(m, k, hp1, s0.obs, s0.goal, jax.numpy.bool_(False)),
+                      choose(m, k, hp0, start, s0.goal, jax.numpy.bool_(False)))
+
+
 def test_waypoint_test_uses_waypoint_radius_not_success_radius():
     """SPEC step 3: waypoints count as reached within 0.5 in x-y, also in the ant mazes whose
     success radius is 1.0 (until session 5 the trainer used the env's success test)."""
@@ -467,6 +496,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(fuse_critics="yes"), "fuse_critics", "yes"),
     (dict(early_resample=2.0), "early_resample", "2.0"),
     (dict(vq_data_init=-1.0), "vq_data_init", "-1.0"),
+    (dict(start_landmark=1.5), "start_landmark", "1.5"),
     (dict(matmul_precision="fp8"), "matmul_precision", "fp8"),
     (dict(activation_dtype="float16"), "activation_dtype", "float16"),
     (dict(waypoint_radius=0.0), "waypoint_radius", "0.0"),

@@ -95,7 +95,7 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
             "eta": eta, "pick_share": share, "edge_count": jnp.sum(jnp.isfinite(g.edge_dist), 1),
             "plan_xy": env.xy(waypoint_states(plan)), "plan_count": plan.count,
             "plan_reachable": plan.reachable, "plan_length": plan.geodesic_length,
-            "d_direct_start_final": dist(start, goal), "alpha": m.alpha, "kl": m.kl,
+            "d_direct_start_final": dist(gstart, goal), "alpha": m.alpha, "kl": m.kl,
             "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final,
             "probe_d": probe_d, "probe_d_landmark_start": probe_d_q}
 

@@ -30,14 +30,14 @@ echo "card: $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | he
   "| commit $(git rev-parse --short HEAD 2>/dev/null || echo '?')"
 rc=0
 python3 -m cqm_jax.train --preset "$preset" --seeds "$seeds" --run-dir "$run" \
-  --time-limit "$limit" --no-progress "$@" 2>&1 | grep -v "import warp\|import mujoco_warp" || rc=$?
+  --time-limit "$limit" --no-progress "$@" 2>&1 | grep --line-buffered -v "import warp\|import mujoco_warp" || rc=$?
 # the learning results reach OUT before the inspection (which compiles for about a minute on a
 # GPU), so a call cut during it still returns them
 for f in metrics.jsonl config.json summary.json curves.png; do
   [ -f "$run/$f" ] && cp "$run/$f" "$out/"
 done
 if [ "$rc" != 0 ]; then echo "training exited with $rc; what it wrote is in $out" >&2; exit "$rc"; fi
-python3 benchmarks/inspect_run.py "$run" --out "$run" 2>&1 | grep -v "import warp\|import mujoco_warp" | tail -40
+python3 benchmarks/inspect_run.py "$run" --out "$run" 2>&1 | grep --line-buffered -v "import warp\|import mujoco_warp" | tail -40
 for f in diag.json diag.png; do
   [ -f "$run/$f" ] && cp "$run/$f" "$out/"
 done

@@ -363,9 +363,16 @@ def test_plans_and_eq5_start_from_the_start_landmark(trainer, run_a, restore):
     with pytest.raises(AssertionError):  # and it matters: from o_0 the plans differ
         assert_same_state(plan(m, hp1, s0.obs, s0.goal), plan(m, hp0, s0.obs, s0.goal))
     choose = jax.jit(trainer._choose_goals)
-    k = jax.random.key(6)
-    assert_same_state(choose(m, k, hp1, s0.obs, s0.goal, jax.numpy.bool_(False)),
-                      choose(m, k, hp0, start, s0.goal, jax.numpy.bool_(False)))
+    m0 = m.replace(alpha=jax.numpy.float32(0.0))  # curriculum goals only (Eq. 5 picks)
+    no = jax.numpy.bool_(False)
+    differ = 0
+    for i in range(16):
+        k = jax.random.key(100 + i)
+        g1 = choose(m0, k, hp1, s0.obs, s0.goal, no)
+        assert_same_state(g1, choose(m0, k, hp0, start, s0.goal, no))
+        differ += not np.array_equal(np.asarray(g1[0]),
+                                     np.asarray(choose(m0, k, hp0, s0.obs, s0.goal, no)[0]))
+    assert differ > 0  # the geodesics from o_0 pick other landmarks for some draws
 
 
 def test_waypoint_test_uses_waypoint_radius_not_success_radius():

@@ -288,18 +288,23 @@ def test_ablation_switches_off_in_the_compiled_trainer(run_copy, run_a):
     assert all(a > 0 for a in ref[-1]["alpha"])
 
 
+def _member_with_full_vq_buffer(trainer):
+    """Member 0 of a fresh state, its VQ buffer filled with N(0, 3^2) observations."""
+    state = jax.jit(trainer.init)(jax.random.key(0))
+    m = jax.tree.map(lambda x: x[0], state.members)
+    obs = m.vq_buffer.obs
+    return m.replace(vq_buffer=m.vq_buffer.replace(
+        obs=3.0 * jax.random.normal(jax.random.key(1), obs.shape, obs.dtype),
+        size=jax.numpy.int32(obs.shape[0])))
+
+
 def test_early_resample_redraws_only_the_unused_codes(trainer):
     """``early_resample`` on: every code the first iteration's VQ updates left unused becomes a
     distinct encoder output of a recent observation, the used ones stay, usage is reset; off:
     the VQ state comes back bitwise unchanged."""
     from cqm_jax.trainer import hparams_from_config
 
-    state = jax.jit(trainer.init)(jax.random.key(0))
-    m = jax.tree.map(lambda x: x[0], state.members)
-    obs = m.vq_buffer.obs
-    m = m.replace(vq_buffer=m.vq_buffer.replace(
-        obs=3.0 * jax.random.normal(jax.random.key(1), obs.shape, obs.dtype),
-        size=jax.numpy.int32(obs.shape[0])))
+    m = _member_with_full_vq_buffer(trainer)
     used = np.arange(trainer.cfg.num_codes) < 5
     vq = m.vq.replace(usage=jax.numpy.asarray(used, np.float32))
     out = {}
@@ -317,15 +322,11 @@ def test_early_resample_redraws_only_the_unused_codes(trainer):
 def test_vq_data_init_draws_the_codebook_from_recent_encodings(trainer):
     """``vq_data_init`` on: every code becomes the encoding of a distinct recent observation
     (after merging their statistics), so a batch of them uses every code; off: the VQ state
-    comes back bitwise unchanged. The chunk runs it in its first iteration only."""
+    comes back bitwise unchanged."""
     from cqm_jax.trainer import hparams_from_config
 
-    state = jax.jit(trainer.init)(jax.random.key(0))
-    m = jax.tree.map(lambda x: x[0], state.members)
+    m = _member_with_full_vq_buffer(trainer)
     obs = m.vq_buffer.obs
-    m = m.replace(vq_buffer=m.vq_buffer.replace(
-        obs=3.0 * jax.random.normal(jax.random.key(1), obs.shape, obs.dtype),
-        size=jax.numpy.int32(obs.shape[0])))
     out = {}
     for flag in (0.0, 1.0):
         hp = hparams_from_config(trainer.cfg.replace(vq_data_init=flag))

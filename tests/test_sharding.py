@@ -63,6 +63,11 @@ def test_two_devices_match_one(tmp_path):
     assert one["mesh"] == 1 and one["state_devices"] == [0]
     # no communication between members: the partitioned program computes the same numbers
     assert abs(two["critic_sum"] - one["critic_sum"]) <= 1e-4 * max(1.0, abs(one["critic_sum"]))
+    # The two programs fuse differently, so they differ in the last bits, and discrete choices
+    # (code assignments, graph edges at the cutoff, the plan from psi(phi(o_0))) can amplify
+    # that over a chunk: q_mean differed by up to 2.4e-5 with start_landmark 0 and 3e-4 with 1
+    # (session 7, this CPU). Members swapped or averaged would differ by ~0.4 or more here (the
+    # two members' q_means lie 0.75-0.84 apart), so 5e-3 still catches communication.
     assert two["q_mean"] == one["q_mean"] or all(
-        abs(a - b) < 1e-4 for ra, rb in zip(two["q_mean"], one["q_mean"]) for a, b in zip(ra, rb))
+        abs(a - b) < 5e-3 for ra, rb in zip(two["q_mean"], one["q_mean"]) for a, b in zip(ra, rb))
     assert two["success"] == one["success"]

@@ -57,6 +57,7 @@ import numpy as np
 import optax
 from flax import struct
 
+from cqm_jax.config import ACTIVATION_DTYPES  # names of the hidden layers' dtypes (networks.MLP)
 from cqm_jax.networks import (
     MLP,
     DeterministicActor,
@@ -68,8 +69,6 @@ from cqm_jax.networks import (
 )
 
 AGENT_KINDS = ("td3", "sac")
-# activation_dtype -> the computation dtype of the networks' hidden layers (networks.MLP)
-ACTIVATION_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 _COMMON_HPARAMS = {"actor_lr": 1e-4, "critic_lr": 1e-3, "tau": 0.005}
 _KIND_HPARAMS = {
     "td3": {"expl_noise": 0.1, "random_eps": 0.2, "policy_noise": 0.05, "noise_clip": 0.5,
@@ -578,7 +577,7 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
     if activation_dtype not in ACTIVATION_DTYPES:
         raise ValueError(f"activation_dtype must be one of {sorted(ACTIVATION_DTYPES)}, got "
                          f"{activation_dtype!r}")
-    dtype = ACTIVATION_DTYPES[activation_dtype]
+    dtype = jnp.dtype(activation_dtype)
     if kind == "td3":
         actor = DeterministicActor(hidden, tuple(low.tolist()), tuple(high.tolist()), dtype)
     else:

@@ -33,6 +33,8 @@ SWITCHES = ("curriculum", "use_graph", "planning", "goal_convergence")
 # matmul_precision -> the dot algorithm set around the trainer's tracing (None: JAX's default)
 MATMUL_PRECISIONS = {"default": None, "bf16": "BF16_BF16_F32", "tf32": "TF32_TF32_F32",
                      "f32": "F32_F32_F32"}
+# activation_dtype names (agents.make_agent maps them to jnp dtypes)
+ACTIVATION_DTYPES = ("float32", "bfloat16")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -317,8 +319,8 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(cfg.fuse_critics in ("auto", "on", "off"), "fuse_critics", "must be 'auto', 'on' or 'off'")
     need(cfg.matmul_precision in MATMUL_PRECISIONS, "matmul_precision",
          f"must be one of {sorted(MATMUL_PRECISIONS)}")
-    need(cfg.activation_dtype in ("float32", "bfloat16"), "activation_dtype",
-         "must be 'float32' or 'bfloat16'")
+    need(cfg.activation_dtype in ACTIVATION_DTYPES, "activation_dtype",
+         "must be " + " or ".join(repr(d) for d in ACTIVATION_DTYPES))
     if cfg.matmul_precision == "tf32":
         import jax  # only the backend's name: nothing is traced
         need(jax.default_backend() != "cpu", "matmul_precision",

@@ -492,9 +492,7 @@ class Trainer:
         rebuild's. On an H100, a seed whose first iteration used 1-2 of the 128 codes stayed
         behind in both PointNMaze runs of sessions 2 and 4 (every seed used 2-27 then)."""
         k_obs, k_draw = jax.random.split(key)
-        redrawn = self._resample_codes(m, vq, k_obs, k_draw)
-        on = graph_lib.switch_on(hp["early_resample"])
-        return jax.tree.map(lambda a, b: jnp.where(on, a, b), redrawn, vq)
+        return self._if_on(hp["early_resample"], self._resample_codes(m, vq, k_obs, k_draw), vq)
 
     def _vq_data_init(self, m: MemberState, vq, key, hp):
         """``vq_data_init`` (ours; a traced 0/1, on when > 0.5), run before the first
@@ -503,9 +501,14 @@ class Trainer:
         statistics merged from them first. Off: the N(0, 1) codebook of ``VQVAE.init``."""
         k_obs, k_draw = jax.random.split(key)
         recent, _ = self._recent(m, k_obs, min(self.cfg.kde_samples, 4096))
-        drawn = self.vq.init_codebook_from_data(vq, recent, k_draw)
-        on = graph_lib.switch_on(hp["vq_data_init"])
-        return jax.tree.map(lambda a, b: jnp.where(on, a, b), drawn, vq)
+        return self._if_on(hp["vq_data_init"], self.vq.init_codebook_from_data(vq, recent, k_draw),
+                           vq)
+
+    @staticmethod
+    def _if_on(flag, new, old):
+        """``new`` where the traced 0/1 ``flag`` is on (> 0.5), else ``old`` (alike pytrees)."""
+        on = graph_lib.switch_on(flag)
+        return jax.tree.map(lambda a, b: jnp.where(on, a, b), new, old)
 
     def _vq_updates(self, m: MemberState, key, hp):
         cfg = self.cfg

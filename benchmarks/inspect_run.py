@@ -85,7 +85,9 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     # the graph's start as the trainer takes it (state envs: psi(phi(o_0)) with start_landmark)
     gstart = start if trainer.image else trainer.graph_start(m, hp, start)
     d_start = graph_lib.geodesic_from_start(graph, gstart, dist, hp["use_graph"])
-    eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
+    # Eq. 5's counts as the trainer takes them (with recent_counts: plus recent observations)
+    eta = curr_lib.node_uncertainty(trainer._visit_counts(m, jax.random.fold_in(key, 2), hp),
+                                    g.node_code, hp["eta_eps"])
     pick = jax.vmap(lambda k: curr_lib.sample_curriculum_goal(
         k, node_states, g.node_mask, d_start, eta, cfg.top_k, hp["reachable_only"])[1])
     idx = pick(jax.random.split(jax.random.fold_in(key, 1), n_picks))

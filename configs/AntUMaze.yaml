@@ -12,7 +12,7 @@ num_codes: 128
 code_dim: 64
 vq_hidden: [256, 256]
 max_nodes: 300
-graph_every: 5
+graph_every: 1
 top_k: 20
 cutoff: 30.0
 goal_noise: 2.0

@@ -24,7 +24,7 @@ vq_batch_size: 128
 vq_updates_per_step: 1.0
 vq_buffer_size: 10000
 max_nodes: 300
-graph_every: 5
+graph_every: 1
 top_k: 20
 cutoff: 5.0
 goal_noise: 0.0

@@ -24,7 +24,7 @@ CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file
 TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "policy_noise",
           "noise_clip", "action_l2", "sac_alpha_lr", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
           "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only", "early_resample",
-          "vq_data_init", "start_landmark", "waypoint_radius", "curriculum", "use_graph",
+          "vq_data_init", "start_landmark", "recent_counts", "waypoint_radius", "curriculum", "use_graph",
           "planning", "goal_convergence")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
@@ -113,7 +113,11 @@ class Config:
     # SPEC step 3: the agent moves on to the next waypoint when its x-y is within this of the
     # waypoint's, whatever the env's success radius (1.0 for the ant mazes). Traced.
     waypoint_radius: float = 0.5
-    graph_every: int = 5  # M: iterations (= episodes of each env) between graph rebuilds
+    # M: iterations between graph rebuilds. The paper (one env) rebuilds every M = 5 episodes;
+    # one iteration here is num_envs episodes (32 in the presets), so 1 is the nearest (a
+    # rebuild every 32 episodes). 5 was the default until session 8: a rebuild every 160
+    # episodes, 56k env steps in AntUMaze.
+    graph_every: int = 1
     top_k: int = 20
     cutoff: float = 10.0
     goal_noise: float = 2.0
@@ -146,6 +150,13 @@ class Config:
     # landmarks' mean one: a pair it never trained on), from psi(phi(o_0)) 2-13 (H200,
     # PointSpiralMaze at 440k, session 7, benchmarks/results/pointspiral_h200_session7).
     start_landmark: float = 1.0
+    # 1 (ours, the default since session 8): Eq. 5's visit counts N(l_i) are the counts since the
+    # last rebuild (as the paper) plus a histogram of up to 1,024 recent observations (VQ
+    # buffer) quantised with the current codebook, scaled to one iteration's observations;
+    # 0: the counts alone. Why: the counts restart at 0 at every rebuild, so the first
+    # iteration after one picks among the top-k uniformly; with graph_every 1 that is every
+    # iteration. The paper's "occurrences of l_i in recent episodes" reads both ways.
+    recent_counts: float = 1.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")
     use_graph: float = 1.0  # 0: direct TemporalDist instead of geodesic ("without graph")
@@ -336,7 +347,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     for f in ("actor_lr", "critic_lr", "vq_lr", "sac_alpha_lr", "kde_bandwidth"):
         need(getattr(cfg, f) > 0, f, "must be positive")
     for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only",
-              "early_resample", "vq_data_init", "start_landmark"):
+              "early_resample", "vq_data_init", "start_landmark", "recent_counts"):
         need(0 <= getattr(cfg, f) <= 1, f, "must lie in [0, 1]")
     for f in SWITCHES:
         need(getattr(cfg, f) in (0, 1), f, "must be 0 or 1 (false or true)")

@@ -229,6 +229,25 @@ class Trainer:
         start = self.vq.reconstruct(m.vq, obs0).astype(obs0.dtype)
         return jnp.where(graph_lib.switch_on(hp["start_landmark"]), start, obs0)
 
+    # a key of its own for the recent-observation histogram: fold_in(k, i) equals
+    # split(k, U)[i] in this JAX, and the goal keys split k at most 3 ways, so index 0x5EED
+    # repeats none of them (and the goal streams stay as they were before the switch)
+    _COUNTS_STREAM = 0x5EED
+    RECENT_COUNT_SAMPLES = 1024
+
+    def _visit_counts(self, m: MemberState, key, hp) -> curr_lib.CurriculumState:
+        """Eq. 5's N(l_i): the visits since the last rebuild (``m.curriculum``), plus, with
+        ``recent_counts`` on, the codes of up to 1,024 recent observations (VQ buffer) under
+        the current codebook, scaled to one iteration's observations (so right after a rebuild,
+        when the visits restart at 0, the uncertainty still comes from recent episodes)."""
+        recent, _ = self._recent(m, jax.random.fold_in(key, self._COUNTS_STREAM),
+                                 min(self.RECENT_COUNT_SAMPLES, self.cfg.kde_samples))
+        codes = self._quantize(m.vq, recent) if self.image else self.vq.quantize(m.vq, recent)[0]
+        hist = curr_lib.update_counts(curr_lib.init_curriculum(self.cfg.num_codes), codes).counts
+        per_iter = self.cfg.num_envs * (self.env.horizon + 1)
+        scale = jnp.where(graph_lib.switch_on(hp["recent_counts"]), per_iter / codes.shape[0], 0.0)
+        return m.curriculum.replace(counts=m.curriculum.counts + scale * hist)
+
     def _choose_goals(self, m: MemberState, key, hp, obs0, final_goal, random_phase):
         """Step 1: curriculum goal (Eq. 5), final goal with probability alpha (Eq. 6); the
         final goal for every env without curriculum (``hp["curriculum"]`` 0). The geodesics
@@ -241,7 +260,7 @@ class Trainer:
         d_start = jax.vmap(lambda o: graph_lib.geodesic_from_start(g, o, dist_fn,
                                                                    hp["use_graph"]))(
             self.graph_start(m, hp, obs0))
-        eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
+        eta = curr_lib.node_uncertainty(self._visit_counts(m, key, hp), g.node_code, hp["eta_eps"])
         pick = lambda k, d: curr_lib.sample_curriculum_goal(k, g.nodes, g.node_mask, d, eta, cfg.top_k,
                                                             hp["reachable_only"])
         goal_c, idx = jax.vmap(pick)(jax.random.split(k_pick, n), d_start)
@@ -325,7 +344,7 @@ class Trainer:
         d_start = jax.vmap(lambda e: graph_lib.geodesic_from_start(ge, e, dist,
                                                                    hp["use_graph"]))(e0)
         g = m.graph
-        eta = curr_lib.node_uncertainty(m.curriculum, g.node_code, hp["eta_eps"])
+        eta = curr_lib.node_uncertainty(self._visit_counts(m, key, hp), g.node_code, hp["eta_eps"])
         node_states = self._node_states(m)
         pick = lambda k, d: curr_lib.sample_curriculum_goal(k, node_states, g.node_mask, d, eta,
                                                             cfg.top_k, hp["reachable_only"])

@@ -340,6 +340,40 @@ def test_vq_data_init_draws_the_codebook_from_recent_encodings(trainer):
     assert max(float(np.min(np.abs(z - c).max(1))) for c in cb) < 1e-5  # each an encoding
 
 
+def test_recent_counts_add_the_codes_of_recent_observations(trainer):
+    """``recent_counts`` on (the default): Eq. 5's counts are the visits since the last rebuild
+    plus a histogram over the codes of recent VQ-buffer observations, worth one iteration's
+    observations, so right after a rebuild (visits 0) the uncertainty is not flat; off: the
+    visits alone."""
+    from cqm_jax import curriculum as curr_lib
+    from cqm_jax.trainer import hparams_from_config
+
+    m = _member_with_full_vq_buffer(trainer)
+    # recent observations all near one point: a few codes carry the whole histogram
+    obs = m.vq_buffer.obs
+    near = obs[:1, :1] + 0.01 * jax.random.normal(jax.random.key(3), obs.shape, obs.dtype)
+    m = m.replace(vq_buffer=m.vq_buffer.replace(obs=near),
+                  curriculum=curr_lib.init_curriculum(trainer.cfg.num_codes))
+    visits = np.zeros(trainer.cfg.num_codes, np.float32)
+    visits[-1] = 7.0
+    m = m.replace(curriculum=m.curriculum.replace(counts=jax.numpy.asarray(visits)))
+    fn = jax.jit(trainer._visit_counts)
+    on = np.asarray(fn(m, jax.random.key(4), hparams_from_config(trainer.cfg)).counts)
+    off = np.asarray(fn(m, jax.random.key(4),
+                        hparams_from_config(trainer.cfg.replace(recent_counts=0.0))).counts)
+    np.testing.assert_array_equal(off, visits)
+    hist = on - visits
+    per_iter = trainer.cfg.num_envs * (trainer.env.horizon + 1)
+    np.testing.assert_allclose(hist.sum(), per_iter, rtol=1e-5)
+    assert np.all(hist >= 0)
+    flat = obs.shape[-1]
+    codes = np.asarray(jax.jit(trainer.vq.quantize)(m.vq, near.reshape(-1, flat))[0])
+    assert set(np.flatnonzero(hist)) <= set(codes.tolist())  # only codes the buffer holds
+    assert np.count_nonzero(hist) < trainer.cfg.num_codes // 2
+    eta = np.asarray(curr_lib.uncertainty(curr_lib.CurriculumState(counts=jax.numpy.asarray(on))))
+    assert eta.max() > 10 * eta.min()  # not the flat eta of zero counts
+
+
 def test_plans_and_eq5_start_from_the_start_landmark(trainer, run_a, restore):
     """``start_landmark`` on (the default): the planner and Eq. 5's geodesics take
     psi(phi(o_0)) as the start, i.e. exactly what they return off when handed psi(phi(o_0));
@@ -505,6 +539,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(early_resample=2.0), "early_resample", "2.0"),
     (dict(vq_data_init=-1.0), "vq_data_init", "-1.0"),
     (dict(start_landmark=1.5), "start_landmark", "1.5"),
+    (dict(recent_counts=-0.5), "recent_counts", "-0.5"),
     (dict(matmul_precision="fp8"), "matmul_precision", "fp8"),
     (dict(activation_dtype="float16"), "activation_dtype", "float16"),
     (dict(waypoint_radius=0.0), "waypoint_radius", "0.0"),

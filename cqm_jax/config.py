@@ -132,7 +132,7 @@ class Config:
     reachable_only: float = 0.0
     # 1 (ours, the default since session 5): after the first iteration's VQ updates, codes none
     # of them used are re-drawn from encoder outputs (the resampling rule), so the codebook
-    # starts from data; 0: the first resample is the first rebuild's (iteration graph_every).
+    # starts from data; 0: the first resample is the first rebuild's.
     # Measured (benchmarks/results/pointn_h100_session5_early_resample, paired seeds): with 0 a
     # seed whose VQ used 1 code until the first rebuild needed 192k env steps to 0.9; with 1
     # every seed passed 0.9 by 72k.
@@ -150,12 +150,12 @@ class Config:
     # landmarks' mean one: a pair it never trained on), from psi(phi(o_0)) 2-13 (H200,
     # PointSpiralMaze at 440k, session 7, benchmarks/results/pointspiral_h200_session7).
     start_landmark: float = 1.0
-    # 1 (ours, the default since session 8): Eq. 5's visit counts N(l_i) are the counts since the
-    # last rebuild (as the paper) plus a histogram of up to 1,024 recent observations (VQ
-    # buffer) quantised with the current codebook, scaled to one iteration's observations;
-    # 0: the counts alone. Why: the counts restart at 0 at every rebuild, so the first
-    # iteration after one picks among the top-k uniformly; with graph_every 1 that is every
-    # iteration. The paper's "occurrences of l_i in recent episodes" reads both ways.
+    # 1 (ours, the default since session 8): Eq. 5's N(l_i) counts the codes of the VQ buffer's
+    # observations (the recent episodes) under the current codebook (image envs: 1,024 drawn
+    # from them); 0: the visits since the last rebuild. Why: the visits restart at 0 at every
+    # rebuild, so the first iteration after one picks among the top-k uniformly, and with
+    # graph_every 1 every iteration does. The paper: "occurrences of l_i in recent episodes",
+    # "re-initialized when the graph is reconstructed".
     recent_counts: float = 1.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")
@@ -284,13 +284,18 @@ def load_preset(name: str) -> Config:
 def derived(cfg: Config, horizon: int) -> dict:
     """Counts that follow from the config and the env's horizon."""
     steps_per_iter = cfg.num_envs * horizon
+    random_iters = max(1, math.ceil(cfg.random_episodes / cfg.num_envs)) if cfg.random_episodes else 0
     n_iters = max(1, math.ceil(cfg.env_steps / steps_per_iter))
     n_chunks = max(1, math.ceil(n_iters / cfg.iters_per_chunk))
     return dict(
         steps_per_iter=steps_per_iter,
         updates_per_iter=max(1, int(round(cfg.updates_per_step * steps_per_iter))),
         vq_updates_per_iter=max(1, int(round(cfg.vq_updates_per_step * steps_per_iter))),
-        random_iters=max(1, math.ceil(cfg.random_episodes / cfg.num_envs)) if cfg.random_episodes else 0,
+        random_iters=random_iters,
+        # the first rebuild ends the random phase, but never comes before one iteration of
+        # updates: a rebuild runs before its iteration's updates (Alg. 1), so one at iteration
+        # 0 would build the graph from an untrained critic and the codebook before its data init
+        first_rebuild=max(random_iters, 2),
         n_iters=n_chunks * cfg.iters_per_chunk,
         n_chunks=n_chunks,
         buffer_episodes=cfg.buffer_size // horizon,

@@ -79,7 +79,7 @@ FIELD_HELP = {
     "reachable_only": "1: drop start-unreachable landmarks from Eq. 5's top-k (ours); 0: as Eq. 5",
     "early_resample": "1: resample unused VQ codes from data after the first iteration (ours); 0: first at the first rebuild",
     "vq_data_init": "1: the codebook starts as encoder outputs of the first iteration's data (ours); 0: N(0, 1)",
-    "recent_counts": "1: Eq. 5's counts add recent observations' codes (ours); 0: counts since the last rebuild only",
+    "recent_counts": "1: Eq. 5's counts are the codes of the VQ buffer's observations (ours); 0: the visits since the last rebuild (0 at every goal choice with graph_every 1)",
     "start_landmark": "1: plan and take Eq. 5's geodesics from psi(phi(o_0)) (the paper); 0: from o_0 (ours before)",
     "curriculum": "0/false: final goal only (ablation; traced, --sweep curriculum=0,1 works)",
     "use_graph": "0/false: direct temporal distance, no geodesic (ablation; traced)",

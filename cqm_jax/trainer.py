@@ -2,8 +2,10 @@
 
 One CQM iteration (paper Algorithm 1, SPEC section 2) for the E parallel envs of one member
 (a seed, or one point of a sweep):
-  1. reset; curriculum goal (Eq. 5) from the landmark graph, or with probability alpha the
-     final goal; x-y noise on curriculum goals (``goal_noise``);
+  1. reset; curriculum goal (Eq. 5) from the landmark graph, its counts N(l_i) from the VQ
+     buffer's observations (``recent_counts``, ours, on by default; off: the visits since the
+     last rebuild), or with probability alpha the final goal; x-y noise on curriculum goals
+     (``goal_noise``);
   2. plan waypoints on the graph from psi(phi(o_0)) (``start_landmark``; images: o_0) to the
      goal (``graph.plan_path``);
   3. roll out H steps following waypoints (``waypoints.advance_waypoint``), acting with
@@ -13,7 +15,9 @@ One CQM iteration (paper Algorithm 1, SPEC section 2) for the E parallel envs of
      (not stored, not counted as env steps);
   4. store the training episodes in the RL buffer and the (smaller, recent) VQ buffer; count
      visited codes;
-  5. every M iterations: refit alpha (Eq. 6, KDE KL), resample dead codes, rebuild the graph
+  5. every M iterations (``graph_every``, 1 by default: an iteration is E episodes, the
+     paper's M = 5 is episodes of one env), from the end of the random phase but not before
+     iteration 1: refit alpha (Eq. 6, KDE KL), resample dead codes, rebuild the graph
      (Alg. 2 + edges + Floyd-Warshall), reset the visit counts;
   6. gradient steps: agent critic/actor + graph critic (``Baseline.update_steps``) and VQ-VAE.
      Before the first iteration's VQ steps, with ``vq_data_init`` on (ours, on by default), the
@@ -229,24 +233,31 @@ class Trainer:
         start = self.vq.reconstruct(m.vq, obs0).astype(obs0.dtype)
         return jnp.where(graph_lib.switch_on(hp["start_landmark"]), start, obs0)
 
-    # a key of its own for the recent-observation histogram: fold_in(k, i) equals
-    # split(k, U)[i] in this JAX, and the goal keys split k at most 3 ways, so index 0x5EED
-    # repeats none of them (and the goal streams stay as they were before the switch)
+    # images: a key of its own for the sampled histogram. fold_in(k, i) equals split(k, U)[i]
+    # in this JAX, and the goal keys split k at most 3 ways, so index 0x5EED repeats none of
+    # them (and the goal streams stay as they were before the switch)
     _COUNTS_STREAM = 0x5EED
-    RECENT_COUNT_SAMPLES = 1024
+    RECENT_COUNT_SAMPLES = 1024  # image envs (the conv encoder); state envs count every row
 
     def _visit_counts(self, m: MemberState, key, hp) -> curr_lib.CurriculumState:
-        """Eq. 5's N(l_i): the visits since the last rebuild (``m.curriculum``), plus, with
-        ``recent_counts`` on, the codes of up to 1,024 recent observations (VQ buffer) under
-        the current codebook, scaled to one iteration's observations (so right after a rebuild,
-        when the visits restart at 0, the uncertainty still comes from recent episodes)."""
-        recent, _ = self._recent(m, jax.random.fold_in(key, self._COUNTS_STREAM),
-                                 min(self.RECENT_COUNT_SAMPLES, self.cfg.kde_samples))
-        codes = self._quantize(m.vq, recent) if self.image else self.vq.quantize(m.vq, recent)[0]
-        hist = curr_lib.update_counts(curr_lib.init_curriculum(self.cfg.num_codes), codes).counts
-        per_iter = self.cfg.num_envs * (self.env.horizon + 1)
-        scale = jnp.where(graph_lib.switch_on(hp["recent_counts"]), per_iter / codes.shape[0], 0.0)
-        return m.curriculum.replace(counts=m.curriculum.counts + scale * hist)
+        """Eq. 5's N(l_i). With ``recent_counts`` on: the codes, under the current codebook, of
+        every observation in the VQ buffer (the recent episodes; image envs: 1,024 of them
+        drawn from its episodes). Off: the visits since the last rebuild (``m.curriculum``),
+        which restart at 0 at every rebuild, so with ``graph_every`` 1 they are 0 at every goal
+        choice and Eq. 5 picks uniformly among the top-k."""
+        if self.image:
+            recent, _ = self._recent(m, jax.random.fold_in(key, self._COUNTS_STREAM),
+                                     min(self.RECENT_COUNT_SAMPLES, self.cfg.kde_samples))
+            codes, mask = self._quantize(m.vq, recent), None
+        else:
+            vb = m.vq_buffer
+            codes = self.vq.quantize(m.vq, vb.obs.reshape(-1, vb.obs.shape[-1]))[0]
+            filled = jnp.arange(vb.obs.shape[0]) < vb.size
+            mask = jnp.broadcast_to(filled[:, None], vb.obs.shape[:2])
+        hist = curr_lib.update_counts(curr_lib.init_curriculum(self.cfg.num_codes), codes,
+                                      mask).counts
+        return m.curriculum.replace(counts=jnp.where(
+            graph_lib.switch_on(hp["recent_counts"]), hist, m.curriculum.counts))
 
     def _choose_goals(self, m: MemberState, key, hp, obs0, final_goal, random_phase):
         """Step 1: curriculum goal (Eq. 5), final goal with probability alpha (Eq. 6); the
@@ -451,9 +462,13 @@ class Trainer:
             return m.replace(buffer=buf, curriculum=curr_lib.update_counts(m.curriculum, codes))
         buf = self.buffer.add(m.buffer, ro.obs, ro.actions, ro.goals)
         vb = m.vq_buffer
-        n_vq, n = vb.obs.shape[0], ro.obs.shape[0]
+        n_vq = vb.obs.shape[0]
+        # more episodes than the VQ buffer holds (AntUMaze: 28 of 32): keep the last n_vq, so
+        # no slot is written twice (the winner of a repeated scatter index is unspecified)
+        new = ro.obs[-n_vq:]
+        n = new.shape[0]
         slots = (vb.insert_pos + jnp.arange(n, dtype=jnp.int32)) % n_vq
-        vb = VQBufferState(obs=vb.obs.at[slots].set(ro.obs), insert_pos=(vb.insert_pos + n) % n_vq,
+        vb = VQBufferState(obs=vb.obs.at[slots].set(new), insert_pos=(vb.insert_pos + n) % n_vq,
                            size=jnp.minimum(vb.size + n, n_vq))
         codes, _ = self.vq.quantize(m.vq, ro.obs.reshape(-1, ro.obs.shape[-1]))
         cs = curr_lib.update_counts(m.curriculum, codes)
@@ -622,7 +637,7 @@ class Trainer:
 
         def body(carry, _):
             members, it = carry
-            rebuild = ((it + 1) % cfg.graph_every == 0) & (it + 1 >= self.sizes["random_iters"])
+            rebuild = ((it + 1) % cfg.graph_every == 0) & (it + 1 >= self.sizes["first_rebuild"])
             members, met = per_member(members, hparams, it, rebuild)
             return (members, it + 1), met
 

@@ -340,38 +340,93 @@ def test_vq_data_init_draws_the_codebook_from_recent_encodings(trainer):
     assert max(float(np.min(np.abs(z - c).max(1))) for c in cb) < 1e-5  # each an encoding
 
 
-def test_recent_counts_add_the_codes_of_recent_observations(trainer):
-    """``recent_counts`` on (the default): Eq. 5's counts are the visits since the last rebuild
-    plus a histogram over the codes of recent VQ-buffer observations, worth one iteration's
-    observations, so right after a rebuild (visits 0) the uncertainty is not flat; off: the
-    visits alone."""
+def test_recent_counts_count_the_codes_of_the_vq_buffer(trainer):
+    """``recent_counts`` on (the default): Eq. 5's N(l_i) is the histogram of the codes of
+    every filled VQ-buffer row under the current codebook (unfilled episodes ignored); off:
+    the visits since the last rebuild."""
     from cqm_jax import curriculum as curr_lib
     from cqm_jax.trainer import hparams_from_config
 
     m = _member_with_full_vq_buffer(trainer)
-    # recent observations all near one point: a few codes carry the whole histogram
-    obs = m.vq_buffer.obs
-    near = obs[:1, :1] + 0.01 * jax.random.normal(jax.random.key(3), obs.shape, obs.dtype)
-    m = m.replace(vq_buffer=m.vq_buffer.replace(obs=near),
-                  curriculum=curr_lib.init_curriculum(trainer.cfg.num_codes))
+    vb = m.vq_buffer
+    half = vb.obs.shape[0] // 2
+    m = m.replace(vq_buffer=vb.replace(size=jax.numpy.int32(half)))
     visits = np.zeros(trainer.cfg.num_codes, np.float32)
     visits[-1] = 7.0
-    m = m.replace(curriculum=m.curriculum.replace(counts=jax.numpy.asarray(visits)))
+    m = m.replace(curriculum=curr_lib.CurriculumState(counts=jax.numpy.asarray(visits)))
     fn = jax.jit(trainer._visit_counts)
     on = np.asarray(fn(m, jax.random.key(4), hparams_from_config(trainer.cfg)).counts)
     off = np.asarray(fn(m, jax.random.key(4),
                         hparams_from_config(trainer.cfg.replace(recent_counts=0.0))).counts)
     np.testing.assert_array_equal(off, visits)
-    hist = on - visits
-    per_iter = trainer.cfg.num_envs * (trainer.env.horizon + 1)
-    np.testing.assert_allclose(hist.sum(), per_iter, rtol=1e-5)
-    assert np.all(hist >= 0)
-    flat = obs.shape[-1]
-    codes = np.asarray(jax.jit(trainer.vq.quantize)(m.vq, near.reshape(-1, flat))[0])
-    assert set(np.flatnonzero(hist)) <= set(codes.tolist())  # only codes the buffer holds
-    assert np.count_nonzero(hist) < trainer.cfg.num_codes // 2
-    eta = np.asarray(curr_lib.uncertainty(curr_lib.CurriculumState(counts=jax.numpy.asarray(on))))
-    assert eta.max() > 10 * eta.min()  # not the flat eta of zero counts
+    filled = np.asarray(vb.obs[:half]).reshape(-1, vb.obs.shape[-1])
+    codes = np.asarray(jax.jit(trainer.vq.quantize)(m.vq, filled)[0])
+    np.testing.assert_array_equal(on, np.bincount(codes, minlength=trainer.cfg.num_codes))
+
+
+def test_eq5_picks_use_the_recent_counts(trainer, run_a, restore):
+    """Wiring: with no visits since the rebuild and a VQ buffer holding only one landmark's
+    observation, ``_choose_goals`` never picks that landmark with ``recent_counts`` on (its
+    eta is ~1 against 1/eps for the others) and picks it as often as the others with it off
+    (flat eta)."""
+    from cqm_jax import curriculum as curr_lib
+    from cqm_jax.trainer import hparams_from_config
+
+    state, _ = restore(run_a[0])
+    m = jax.tree.map(lambda x: x[0], state.members)
+    m = m.replace(alpha=jax.numpy.float32(0.0),
+                  curriculum=curr_lib.init_curriculum(trainer.cfg.num_codes))
+    s0 = jax.jit(trainer._reset)(jax.random.key(5))
+    no = jax.numpy.bool_(False)
+    choose = jax.jit(trainer._choose_goals)
+    nodes = np.asarray(m.graph.nodes)
+
+    def picked(mm, hp):  # node index of every curriculum goal over 24 draws (no goal noise)
+        out = []
+        for i in range(24):
+            goals, final = choose(mm, jax.random.key(200 + i), hp, s0.obs, s0.goal, no)
+            for gl, f in zip(np.asarray(goals), np.asarray(final)):
+                if not f:
+                    out.append(int(np.argmin(np.abs(nodes - gl).max(1))))
+        return collections.Counter(out)
+
+    hp_off = hparams_from_config(trainer.cfg.replace(recent_counts=0.0, goal_noise=0.0))
+    off = picked(m, hp_off)
+    assert len(off) >= 2  # a flat eta spreads the picks over the top-k
+    # an observation (a buffer row or a decoded code) that quantises to a picked node's code
+    obs = np.asarray(m.vq_buffer.obs)
+    rows = np.concatenate([obs.reshape(-1, obs.shape[-1]),
+                           np.asarray(jax.jit(trainer.vq.decode_codes)(m.vq))])
+    row_codes = np.asarray(jax.jit(trainer.vq.quantize)(m.vq, rows)[0])
+    node_code = np.asarray(m.graph.node_code)
+    node = next(nd for nd, _ in off.most_common() if node_code[nd] in row_codes)
+    lm = rows[np.flatnonzero(row_codes == node_code[node])[0]]
+    full = m.replace(vq_buffer=m.vq_buffer.replace(obs=jax.numpy.asarray(
+        np.broadcast_to(lm, obs.shape).astype(obs.dtype)), size=jax.numpy.int32(obs.shape[0])))
+    assert picked(full, hp_off) == off  # off: the buffer does not matter
+    on = picked(full, hparams_from_config(trainer.cfg.replace(goal_noise=0.0)))
+    assert node not in on and sum(on.values()) == sum(off.values())
+
+
+def test_vq_buffer_keeps_the_last_episodes_when_an_iteration_has_more(trainer):
+    """An iteration with more episodes than the VQ buffer holds (AntUMaze: 32 into 28) writes
+    its last ones, each slot once, in order."""
+    import dataclasses as dc
+    from cqm_jax.baseline import Rollout
+
+    m = _member_with_full_vq_buffer(trainer)
+    n_vq, h1, d = m.vq_buffer.obs.shape
+    n = n_vq + 3
+    obs = np.arange(n, dtype=np.float32)[:, None, None] * np.ones((1, h1, d), np.float32)
+    a = trainer.env.action_size
+    ro = Rollout(obs=jax.numpy.asarray(obs), actions=jax.numpy.zeros((n, h1 - 1, a)),
+                 goals=jax.numpy.zeros((n, h1 - 1, d)), task_goal=jax.numpy.zeros((n, d)),
+                 reached=jax.numpy.zeros((n, h1 - 1), bool), goal_carry=None)
+    m = m.replace(vq_buffer=dc.replace(m.vq_buffer, insert_pos=jax.numpy.int32(2)))
+    out = jax.jit(trainer._store)(m, ro).vq_buffer
+    got = np.asarray(out.obs)[:, 0, 0]
+    np.testing.assert_array_equal(np.roll(got, -2), np.arange(3, n, dtype=np.float32))
+    assert int(out.size) == n_vq and int(out.insert_pos) == 2
 
 
 def test_plans_and_eq5_start_from_the_start_landmark(trainer, run_a, restore):

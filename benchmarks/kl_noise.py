@@ -1,0 +1,102 @@
+"""How noisy is Eq. 6's KL, and so alpha, for one fixed state of a run? (CPU is fine.)
+
+alpha swings between ~0 and 1 from one refit to the next in the point-maze runs (KL 6-50 at
+a threshold of 21 for beta -20, kappa 1). This separates the two causes: the Monte-Carlo
+estimate itself (the same VQ buffer, other PRNG keys) and the data changing between refits
+(the KL of consecutive rows of ``metrics.jsonl``). For each member of a run's last checkpoint
+it redraws the trainer's KL (``Trainer._rebuild``'s recipe: achieved and final-goal examples
+from the VQ buffer, ``curriculum.kde_kl``) with ``--repeats`` keys at each ``--samples`` size,
+and prints the spread of KL and alpha.
+
+    python benchmarks/kl_noise.py RUN_DIR --repeats 32 --samples 500,2000,8000 --out kl.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import numpy as np
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("run_dir")
+    ap.add_argument("--repeats", type=int, default=32)
+    ap.add_argument("--samples", default="500,2000,8000",
+                    help="comma list of KDE sample counts (each <= the VQ buffer's rows)")
+    ap.add_argument("--step", type=int, default=None,
+                    help="checkpoint step (chunks done; default the latest)")
+    ap.add_argument("--out", default=None, help="JSON file for the table")
+    args = ap.parse_args()
+    sizes = [int(s) for s in args.samples.split(",") if s]
+    if args.repeats < 2:
+        raise ValueError(f"--repeats: needs at least 2, got {args.repeats}")
+    if not sizes or min(sizes) < 1:
+        raise ValueError(f"--samples: needs positive counts, got {args.samples!r}")
+
+    import jax
+    import jax.numpy as jnp
+
+    from cqm_jax import checkpoint as ckpt
+    from cqm_jax import curriculum as curr_lib
+    from cqm_jax.train import load_run_config, make_env, members_of
+    from cqm_jax.trainer import make_train
+
+    cfg, sweeps, ablations = load_run_config(args.run_dir)
+    labels, hp = members_of(cfg, sweeps, ablations)
+    env = make_env(cfg)
+    trainer = make_train(cfg, env, n_members=len(labels))
+    if trainer.image:
+        raise ValueError(f"run_dir: {args.run_dir!r} is an image run; this script reads state runs")
+    state, _ = ckpt.restore(os.path.join(args.run_dir, "checkpoints"),
+                            jax.eval_shape(trainer.init, jax.random.key(cfg.seed)), step=args.step)
+    rows_in_buffer = int(state.members.vq_buffer.obs.shape[1] * state.members.vq_buffer.obs.shape[2])
+    if max(sizes) > rows_in_buffer:
+        raise ValueError(f"--samples: {max(sizes)} exceeds the VQ buffer's {rows_in_buffer} rows")
+
+    def kl_of(m, h, key, n):  # Trainer._rebuild's recipe at n samples
+        k_kde, k_like, k_gf = jax.random.split(key, 3)
+        achieved = trainer._recent_obs(m.vq_buffer, k_kde, n)
+        like = trainer._recent_obs(m.vq_buffer, k_like, n)
+        final = env.final_goal_samples(k_gf, n, like=like)
+        kl = curr_lib.kde_kl(final, achieved, h["kde_bandwidth"])
+        return kl, trainer._alpha(kl, h)
+
+    table = []
+    for n in sizes:
+        f = jax.jit(jax.vmap(jax.vmap(lambda m, h, k: kl_of(m, h, k, n), in_axes=(0, 0, None)),
+                             in_axes=(None, None, 0)))
+        kl, alpha = jax.device_get(f(state.members, hp, jax.random.split(jax.random.key(11),
+                                                                         args.repeats)))
+        for i, lab in enumerate(labels):
+            k, a = np.asarray(kl[:, i]), np.asarray(alpha[:, i])
+            table.append({"member": lab, "samples": n, "kl_mean": float(np.mean(k)),
+                          "kl_std": float(np.std(k)), "kl_min": float(np.min(k)),
+                          "kl_max": float(np.max(k)), "alpha_min": float(np.min(a)),
+                          "alpha_max": float(np.max(a)), "alpha_share_ge_0.9": float(np.mean(a >= 0.9))})
+
+    # the data's part: KL of consecutive refits in the run (the 10 rows up to this state)
+    with open(os.path.join(args.run_dir, "metrics.jsonl")) as fh:
+        rows = [json.loads(line) for line in fh if line.strip()]
+    rows = [r for r in rows if r["env_steps"] <= int(state.env_steps)]
+    recent = np.asarray([r["kl"] for r in rows[-10:]], np.float64)
+    print(f"run {args.run_dir} at {int(state.env_steps)} env steps, {args.repeats} keys per size")
+    print(f"{'member':28} {'samples':>7} {'KL mean':>8} {'std':>6} {'min':>6} {'max':>6} "
+          f"{'alpha min':>9} {'max':>5} {'>=0.9':>6}")
+    for t in table:
+        print(f"{t['member']:28} {t['samples']:7d} {t['kl_mean']:8.1f} {t['kl_std']:6.1f} "
+              f"{t['kl_min']:6.1f} {t['kl_max']:6.1f} {t['alpha_min']:9.2f} {t['alpha_max']:5.2f} "
+              f"{t['alpha_share_ge_0.9']:6.2f}")
+    print("KL of the run's 10 rows up to this state (one refit each), per member:")
+    for i, lab in enumerate(labels):
+        print(f"  {lab:26} " + " ".join(f"{x:5.1f}" for x in recent[:, i]))
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump({"run_dir": args.run_dir, "env_steps": int(state.env_steps),
+                       "repeats": args.repeats, "rows": table,
+                       "run_kl_last_rows": recent.tolist(), "labels": labels}, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -85,7 +85,7 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     # the graph's start as the trainer takes it (state envs: psi(phi(o_0)) with start_landmark)
     gstart = start if trainer.image else trainer.graph_start(m, hp, start)
     d_start = graph_lib.geodesic_from_start(graph, gstart, dist, hp["use_graph"])
-    # Eq. 5's counts as the trainer takes them (with recent_counts: plus recent observations)
+    # Eq. 5's counts as the trainer takes them (recent_counts on: the VQ buffer's codes)
     eta = curr_lib.node_uncertainty(trainer._visit_counts(m, jax.random.fold_in(key, 2), hp),
                                     g.node_code, hp["eta_eps"])
     pick = jax.vmap(lambda k: curr_lib.sample_curriculum_goal(

@@ -1,12 +1,12 @@
 """How noisy is Eq. 6's KL, and so alpha, for one fixed state of a run? (CPU is fine.)
 
-alpha swings between ~0 and 1 from one refit to the next in the point-maze runs (KL 6-50 at
-a threshold of 21 for beta -20, kappa 1). This separates the two causes: the Monte-Carlo
+alpha swings between ~0 and 1 from one refit to the next in the point-maze runs (the KL
+crosses the threshold of 21 for beta -20, kappa 1 back and forth). This separates the two causes: the Monte-Carlo
 estimate itself (the same VQ buffer, other PRNG keys) and the data changing between refits
 (the KL of consecutive rows of ``metrics.jsonl``). For each member of a run's last checkpoint
 it redraws the trainer's KL (``Trainer._rebuild``'s recipe: achieved and final-goal examples
-from the VQ buffer, ``curriculum.kde_kl``) with ``--repeats`` keys at each ``--samples`` size,
-and prints the spread of KL and alpha.
+from the VQ buffer, ``curriculum.kde_kl``) with ``--repeats`` keys at each ``--samples`` size
+(the run's own ``kde_samples`` is always among them), and prints the spread of KL and alpha.
 
     python benchmarks/kl_noise.py RUN_DIR --repeats 32 --samples 500,2000,8000 --out kl.json
 """
@@ -44,6 +44,7 @@ def main():
     from cqm_jax.trainer import make_train
 
     cfg, sweeps, ablations = load_run_config(args.run_dir)
+    sizes = sorted(set(sizes) | {cfg.kde_samples})  # always the run's own sample count
     labels, hp = members_of(cfg, sweeps, ablations)
     env = make_env(cfg)
     trainer = make_train(cfg, env, n_members=len(labels))
@@ -81,7 +82,8 @@ def main():
         rows = [json.loads(line) for line in fh if line.strip()]
     rows = [r for r in rows if r["env_steps"] <= int(state.env_steps)]
     recent = np.asarray([r["kl"] for r in rows[-10:]], np.float64)
-    print(f"run {args.run_dir} at {int(state.env_steps)} env steps, {args.repeats} keys per size")
+    print(f"run {args.run_dir} at {int(state.env_steps)} env steps, {args.repeats} keys per size;"
+          f" the run's own kde_samples: {cfg.kde_samples} (its logged KL rows used it)")
     print(f"{'member':28} {'samples':>7} {'KL mean':>8} {'std':>6} {'min':>6} {'max':>6} "
           f"{'alpha min':>9} {'max':>5} {'>=0.9':>6}")
     for t in table:
@@ -94,6 +96,7 @@ def main():
     if args.out:
         with open(args.out, "w") as fh:
             json.dump({"run_dir": args.run_dir, "env_steps": int(state.env_steps),
+                       "run_kde_samples": cfg.kde_samples,
                        "repeats": args.repeats, "rows": table,
                        "run_kl_last_rows": recent.tolist(), "labels": labels}, fh, indent=1)
 

@@ -626,6 +626,12 @@ class Trainer:
         return m, metrics
 
     # ------------------------------------------------------------------ a chunk
+    def rebuild_due(self, it):
+        """Whether iteration ``it`` (0-based) ends with a rebuild (step 5): every
+        ``graph_every`` iterations, from the end of the random phase, never at iteration 0."""
+        return (((it + 1) % self.cfg.graph_every == 0)
+                & (it + 1 >= self.sizes["first_rebuild"]))
+
     def train_chunk(self, state: RunState, hparams: dict):
         """``cfg.iters_per_chunk`` iterations of every member in one ``lax.scan``.
 
@@ -637,8 +643,7 @@ class Trainer:
 
         def body(carry, _):
             members, it = carry
-            rebuild = ((it + 1) % cfg.graph_every == 0) & (it + 1 >= self.sizes["first_rebuild"])
-            members, met = per_member(members, hparams, it, rebuild)
+            members, met = per_member(members, hparams, it, self.rebuild_due(it))
             return (members, it + 1), met
 
         with self.precision():

@@ -408,6 +408,20 @@ def test_eq5_picks_use_the_recent_counts(trainer, run_a, restore):
     assert node not in on and sum(on.values()) == sum(off.values())
 
 
+def test_first_rebuild_waits_for_one_iteration_of_updates(env):
+    """A rebuild runs before its iteration's updates, so even when the random phase is one
+    iteration (20 random episodes over 32 envs in the presets) the first comes at the end of
+    iteration 1, not 0; then every ``graph_every`` iterations. A longer random phase ends
+    with the first rebuild, as before."""
+    due = lambda cfg: [bool(make_train(cfg, env, 1).rebuild_due(jax.numpy.int32(i)))
+                       for i in range(6)]
+    one = CFG.replace(graph_every=1, random_episodes=CFG.num_envs)  # random phase: iteration 0
+    assert due(one) == [False, True, True, True, True, True]
+    assert due(one.replace(graph_every=2)) == [False, True, False, True, False, True]
+    three = one.replace(random_episodes=3 * CFG.num_envs)  # iterations 0-2 at random
+    assert due(three) == [False, False, True, True, True, True]
+
+
 def test_vq_buffer_keeps_the_last_episodes_when_an_iteration_has_more(trainer):
     """An iteration with more episodes than the VQ buffer holds (AntUMaze: 32 into 28) writes
     its last ones, each slot once, in order."""

@@ -16,7 +16,11 @@ vq_batch_size: 256
 vq_updates_per_step: 0.1
 max_waypoints: 12
 top_k: 10
-kde_samples: 1000
+# 2000 as the presets (was 1000 until session 8): at 1000 the Monte-Carlo KL of a trained
+# member reads 15-25 around Eq. 6's threshold of 21 and 19-34 % of refits dropped alpha below
+# 0.9 with nothing changed; at 2000, 8-15 and 3-16 % (benchmarks/results/kl_noise_pointn_cpu_session8.md,
+# benchmarks/results/pointn_cpu_default_kde2000_session8/). Same run time on this CPU.
+kde_samples: 2000
 cutoff: 10.0
 goal_noise: 2.0
 vq_buffer_size: 10000

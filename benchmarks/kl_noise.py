@@ -4,8 +4,8 @@ alpha swings between ~0 and 1 from one refit to the next in the point-maze runs 
 crosses the threshold of 21 for beta -20, kappa 1 back and forth). This separates the two causes: the Monte-Carlo
 estimate itself (the same VQ buffer, other PRNG keys) and the data changing between refits
 (the KL of consecutive rows of ``metrics.jsonl``). For each member of a run's last checkpoint
-it redraws the trainer's KL (``Trainer._rebuild``'s recipe: achieved and final-goal examples
-from the VQ buffer, ``curriculum.kde_kl``) with ``--repeats`` keys at each ``--samples`` size
+it redraws the trainer's KL (``Trainer.state_kl``, what ``Trainer._rebuild`` calls: achieved
+and final-goal examples from the VQ buffer, ``curriculum.kde_kl``) with ``--repeats`` keys at each ``--samples`` size
 (the run's own ``kde_samples`` is always among them), and prints the spread of KL and alpha.
 
     python benchmarks/kl_noise.py RUN_DIR --repeats 32 --samples 500,2000,8000 --out kl.json
@@ -36,10 +36,8 @@ def main():
         raise ValueError(f"--samples: needs positive counts, got {args.samples!r}")
 
     import jax
-    import jax.numpy as jnp
 
     from cqm_jax import checkpoint as ckpt
-    from cqm_jax import curriculum as curr_lib
     from cqm_jax.train import load_run_config, make_env, members_of
     from cqm_jax.trainer import make_train
 
@@ -56,12 +54,9 @@ def main():
     if max(sizes) > rows_in_buffer:
         raise ValueError(f"--samples: {max(sizes)} exceeds the VQ buffer's {rows_in_buffer} rows")
 
-    def kl_of(m, h, key, n):  # Trainer._rebuild's recipe at n samples
-        k_kde, k_like, k_gf = jax.random.split(key, 3)
-        achieved = trainer._recent_obs(m.vq_buffer, k_kde, n)
-        like = trainer._recent_obs(m.vq_buffer, k_like, n)
-        final = env.final_goal_samples(k_gf, n, like=like)
-        kl = curr_lib.kde_kl(final, achieved, h["kde_bandwidth"])
+    def kl_of(m, h, key, n):  # the trainer's own KL (Trainer.state_kl) at n samples
+        k_achieved, k_like, k_final = jax.random.split(key, 3)
+        kl = trainer.state_kl(m.vq_buffer, k_achieved, k_like, k_final, n, h["kde_bandwidth"])
         return kl, trainer._alpha(kl, h)
 
     table = []

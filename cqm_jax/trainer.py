@@ -488,16 +488,21 @@ class Trainer:
         t = jax.random.randint(k_t, (n,), 0, h1)
         return vb.obs[ep, t]
 
+    def state_kl(self, vb: VQBufferState, k_achieved, k_like, k_final, n: int, bandwidth):
+        """Eq. 6's KL for state envs (``_rebuild``'s, and ``benchmarks/kl_noise.py``'s): ``n``
+        achieved observations drawn from the VQ buffer against ``n`` final-goal examples,
+        other recent observations (drawn with ``k_like``) moved into the success disc."""
+        achieved = self._recent_obs(vb, k_achieved, n)
+        like = self._recent_obs(vb, k_like, n)
+        final = self.env.final_goal_samples(k_final, n, like=like)
+        return curr_lib.kde_kl(final, achieved, bandwidth)
+
     def _rebuild(self, m: MemberState, key, hp) -> MemberState:
         """Step 5: alpha from the KDE KL, dead-code resampling, graph rebuild, count reset."""
         cfg = self.cfg
         k_kde, k_res, k_cand, k_rs, k_gf = jax.random.split(key, 5)
-        achieved = self._recent_obs(m.vq_buffer, k_kde, cfg.kde_samples)
-        # final-goal examples: other recent observations moved into the success disc
         k_like, k_gf = jax.random.split(k_gf)
-        like = self._recent_obs(m.vq_buffer, k_like, cfg.kde_samples)
-        final = self.env.final_goal_samples(k_gf, cfg.kde_samples, like=like)
-        kl = curr_lib.kde_kl(final, achieved, hp["kde_bandwidth"])
+        kl = self.state_kl(m.vq_buffer, k_kde, k_like, k_gf, cfg.kde_samples, hp["kde_bandwidth"])
         alpha = self._alpha(kl, hp)
         vq = self._resample_codes(m, m.vq, k_res, k_rs, usage=m.curriculum.counts)
         if cfg.landmarks == "codes":

@@ -8,7 +8,11 @@ it redraws the trainer's KL (``Trainer.state_kl``, what ``Trainer._rebuild`` cal
 and final-goal examples from the VQ buffer, ``curriculum.kde_kl``) with ``--repeats`` keys at each ``--samples`` size
 (the run's own ``kde_samples`` is always among them), and prints the spread of KL and alpha.
 
+``--kde-repeats`` gives the trainer's ``kde_repeats`` values to try: each redraw is then the mean
+of that many estimates (``Trainer.state_kl``'s ``repeats``).
+
     python benchmarks/kl_noise.py RUN_DIR --repeats 32 --samples 500,2000,8000 --out kl.json
+    python benchmarks/kl_noise.py RUN_DIR --samples 2000 --kde-repeats 1,4 --out kl.json
 """
 from __future__ import annotations
 
@@ -25,11 +29,16 @@ def main():
     ap.add_argument("--repeats", type=int, default=32)
     ap.add_argument("--samples", default="500,2000,8000",
                     help="comma list of KDE sample counts (each <= the VQ buffer's rows)")
+    ap.add_argument("--kde-repeats", default="1",
+                    help="comma list of kde_repeats values (estimates averaged per redraw)")
     ap.add_argument("--step", type=int, default=None,
                     help="checkpoint step (chunks done; default the latest)")
     ap.add_argument("--out", default=None, help="JSON file for the table")
     args = ap.parse_args()
     sizes = [int(s) for s in args.samples.split(",") if s]
+    kde_repeats = [int(s) for s in args.kde_repeats.split(",") if s]
+    if not kde_repeats or min(kde_repeats) < 1:
+        raise ValueError(f"--kde-repeats: needs positive counts, got {args.kde_repeats!r}")
     if args.repeats < 2:
         raise ValueError(f"--repeats: needs at least 2, got {args.repeats}")
     if not sizes or min(sizes) < 1:
@@ -54,20 +63,22 @@ def main():
     if max(sizes) > rows_in_buffer:
         raise ValueError(f"--samples: {max(sizes)} exceeds the VQ buffer's {rows_in_buffer} rows")
 
-    def kl_of(m, h, key, n):  # the trainer's own KL (Trainer.state_kl) at n samples
+    def kl_of(m, h, key, n, r):  # the trainer's own KL (Trainer.state_kl) at n samples
         k_achieved, k_like, k_final = jax.random.split(key, 3)
-        kl = trainer.state_kl(m.vq_buffer, k_achieved, k_like, k_final, n, h["kde_bandwidth"])
+        kl = trainer.state_kl(m.vq_buffer, k_achieved, k_like, k_final, n, h["kde_bandwidth"], r)
         return kl, trainer._alpha(kl, h)
 
     table = []
-    for n in sizes:
-        f = jax.jit(jax.vmap(jax.vmap(lambda m, h, k: kl_of(m, h, k, n), in_axes=(0, 0, None)),
-                             in_axes=(None, None, 0)))
+    for n, r in [(n, r) for n in sizes for r in kde_repeats]:
+        per_key = jax.vmap(lambda m, h, k: kl_of(m, h, k, n, r), in_axes=(0, 0, None))
+        # one key after another (lax.map): vmapped over 32 keys the KDEs outgrow a 24 GB CPU
+        f = jax.jit(lambda ms, h, ks: jax.lax.map(lambda k: per_key(ms, h, k), ks))
         kl, alpha = jax.device_get(f(state.members, hp, jax.random.split(jax.random.key(11),
                                                                          args.repeats)))
         for i, lab in enumerate(labels):
             k, a = np.asarray(kl[:, i]), np.asarray(alpha[:, i])
-            table.append({"member": lab, "samples": n, "kl_mean": float(np.mean(k)),
+            table.append({"member": lab, "samples": n, "kde_repeats": r,
+                          "kl_mean": float(np.mean(k)),
                           "kl_std": float(np.std(k)), "kl_min": float(np.min(k)),
                           "kl_max": float(np.max(k)), "alpha_min": float(np.min(a)),
                           "alpha_max": float(np.max(a)), "alpha_share_ge_0.9": float(np.mean(a >= 0.9))})
@@ -79,10 +90,10 @@ def main():
     recent = np.asarray([r["kl"] for r in rows[-10:]], np.float64)
     print(f"run {args.run_dir} at {int(state.env_steps)} env steps, {args.repeats} keys per size;"
           f" the run's own kde_samples: {cfg.kde_samples} (its logged KL rows used it)")
-    print(f"{'member':28} {'samples':>7} {'KL mean':>8} {'std':>6} {'min':>6} {'max':>6} "
+    print(f"{'member':28} {'samples':>7} {'reps':>4} {'KL mean':>8} {'std':>6} {'min':>6} {'max':>6} "
           f"{'alpha min':>9} {'max':>5} {'>=0.9':>6}")
     for t in table:
-        print(f"{t['member']:28} {t['samples']:7d} {t['kl_mean']:8.1f} {t['kl_std']:6.1f} "
+        print(f"{t['member']:28} {t['samples']:7d} {t['kde_repeats']:4d} {t['kl_mean']:8.1f} {t['kl_std']:6.1f} "
               f"{t['kl_min']:6.1f} {t['kl_max']:6.1f} {t['alpha_min']:9.2f} {t['alpha_max']:5.2f} "
               f"{t['alpha_share_ge_0.9']:6.2f}")
     print("KL of the run's 10 rows up to this state (one refit each), per member:")

@@ -126,6 +126,12 @@ class Config:
     kappa: float = 1.0
     kde_bandwidth: float = 0.1
     kde_samples: int = 2000  # achieved observations and final-goal examples for the KDE
+    # Eq. 6's KL is the mean of this many Monte-Carlo estimates, each from its own kde_samples
+    # draws (ours; the default 4 since session 9, 1 before). The mean keeps the estimate's
+    # expectation (beta's threshold reads the same) and divides its variance by kde_repeats.
+    # Why: at 2,000 samples 3-16 % of refits of a fixed trained state put alpha below 0.9, at 4
+    # repeats none of 32 (std 4.4-7.2 -> 1.6-2.2; benchmarks/results/kl_noise_pointn_cpu_session9.md).
+    kde_repeats: int = 4
     # 0 (Eq. 5 as written): start-unreachable nodes count as farthest; 1 (ours) drops them.
     # Measured (benchmarks/results/pointn_h100_session2_ab): 1 starved exploration when the
     # graph was disconnected; 4/4 seeds reached alpha 1 with 0, 2/4 with 1.
@@ -312,7 +318,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     for f in ("env_steps", "num_envs", "iters_per_chunk", "batch_size", "buffer_size",
               "num_codes", "code_dim", "vq_buffer_size", "vq_batch_size", "max_nodes",
               "max_waypoints", "graph_every", "top_k", "seeds", "actor_every", "target_every",
-              "her_future_cap", "kde_samples", "checkpoint_every", "plot_every",
+              "her_future_cap", "kde_samples", "kde_repeats", "checkpoint_every", "plot_every",
               "replay_candidates", "image_size", "encoder_features", "encoder_filters",
               "landmark_candidates"):
         need(getattr(cfg, f) > 0, f, "must be a positive integer")

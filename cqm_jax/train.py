@@ -76,6 +76,7 @@ FIELD_HELP = {
     "eta_eps": "uncertainty eps in 1/(mu + eps)", "beta": "alpha offset beta (Eq. 6)",
     "kappa": "alpha slope kappa (Eq. 6)", "kde_bandwidth": "KDE bandwidth (z-normalised)",
     "kde_samples": "achieved samples (and final-goal examples) in the KDE",
+    "kde_repeats": "Eq. 6's KL: mean of this many estimates, each from its own draws",
     "reachable_only": "1: drop start-unreachable landmarks from Eq. 5's top-k (ours); 0: as Eq. 5",
     "early_resample": "1: resample unused VQ codes from data after the first iteration (ours); 0: first at the first rebuild",
     "vq_data_init": "1: the codebook starts as encoder outputs of the first iteration's data (ours); 0: N(0, 1)",

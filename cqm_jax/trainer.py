@@ -426,10 +426,13 @@ class Trainer:
         graph over the landmark images, count reset."""
         cfg, env = self.cfg, self.env
         k_kde, k_res, k_cand, k_rs, k_gf, k_lm = jax.random.split(key, 6)
-        achieved, _ = self._recent(m, k_kde, cfg.kde_samples)
-        final = env.render_state(env.final_goal_samples(k_gf, cfg.kde_samples))
-        kl = curr_lib.kde_kl(self._vq_latents(m.vq, final), self._vq_latents(m.vq, achieved),
-                             hp["kde_bandwidth"])
+        def one(ka, kf):
+            achieved, _ = self._recent(m, ka, cfg.kde_samples)
+            final = env.render_state(env.final_goal_samples(kf, cfg.kde_samples))
+            return curr_lib.kde_kl(self._vq_latents(m.vq, final),
+                                   self._vq_latents(m.vq, achieved), hp["kde_bandwidth"])
+
+        kl = _mean_of_draws(one, (k_kde, k_gf), cfg.kde_repeats)
         alpha = self._alpha(kl, hp)
         vq = self._resample_codes(m, m.vq, k_res, k_rs, usage=m.curriculum.counts)
         cand_img, cand_state = self._recent(m, k_cand, cfg.landmark_candidates)
@@ -488,21 +491,28 @@ class Trainer:
         t = jax.random.randint(k_t, (n,), 0, h1)
         return vb.obs[ep, t]
 
-    def state_kl(self, vb: VQBufferState, k_achieved, k_like, k_final, n: int, bandwidth):
+    def state_kl(self, vb: VQBufferState, k_achieved, k_like, k_final, n: int, bandwidth,
+                 repeats: int = 1):
         """Eq. 6's KL for state envs (``_rebuild``'s, and ``benchmarks/kl_noise.py``'s): ``n``
         achieved observations drawn from the VQ buffer against ``n`` final-goal examples,
-        other recent observations (drawn with ``k_like``) moved into the success disc."""
-        achieved = self._recent_obs(vb, k_achieved, n)
-        like = self._recent_obs(vb, k_like, n)
-        final = self.env.final_goal_samples(k_final, n, like=like)
-        return curr_lib.kde_kl(final, achieved, bandwidth)
+        other recent observations (drawn with ``k_like``) moved into the success disc.
+        ``repeats`` > 1 (``kde_repeats``): the mean of that many such estimates, each from its
+        own draws (keys split from the three given)."""
+        def one(ka, kl, kf):
+            achieved = self._recent_obs(vb, ka, n)
+            like = self._recent_obs(vb, kl, n)
+            final = self.env.final_goal_samples(kf, n, like=like)
+            return curr_lib.kde_kl(final, achieved, bandwidth)
+
+        return _mean_of_draws(one, (k_achieved, k_like, k_final), repeats)
 
     def _rebuild(self, m: MemberState, key, hp) -> MemberState:
         """Step 5: alpha from the KDE KL, dead-code resampling, graph rebuild, count reset."""
         cfg = self.cfg
         k_kde, k_res, k_cand, k_rs, k_gf = jax.random.split(key, 5)
         k_like, k_gf = jax.random.split(k_gf)
-        kl = self.state_kl(m.vq_buffer, k_kde, k_like, k_gf, cfg.kde_samples, hp["kde_bandwidth"])
+        kl = self.state_kl(m.vq_buffer, k_kde, k_like, k_gf, cfg.kde_samples, hp["kde_bandwidth"],
+                           cfg.kde_repeats)
         alpha = self._alpha(kl, hp)
         vq = self._resample_codes(m, m.vq, k_res, k_rs, usage=m.curriculum.counts)
         if cfg.landmarks == "codes":
@@ -658,6 +668,17 @@ class Trainer:
         metrics["env_steps"] = (state.env_steps + self.sizes["steps_per_iter"]
                                 * (jnp.arange(cfg.iters_per_chunk, dtype=jnp.int32) + 1))
         return RunState(members=members, iteration=it, env_steps=env_steps), metrics
+
+
+def _mean_of_draws(estimate, keys, repeats: int):
+    """``estimate(*keys)``, or with ``repeats`` > 1 the mean of ``repeats`` estimates, each from
+    keys split from ``keys``, one after another (``lax.map``: the memory of one). Eq. 6's KL
+    (``kde_repeats``): the mean keeps the estimator's expectation, so beta's threshold reads the
+    same, and divides its variance by ``repeats``."""
+    if repeats == 1:
+        return estimate(*keys)
+    split = tuple(jax.random.split(k, repeats) for k in keys)
+    return jnp.mean(jax.lax.map(lambda ks: estimate(*ks), split))
 
 
 def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:

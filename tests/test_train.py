@@ -364,6 +364,22 @@ def test_recent_counts_count_the_codes_of_the_vq_buffer(trainer):
     np.testing.assert_array_equal(on, np.bincount(codes, minlength=trainer.cfg.num_codes))
 
 
+def test_kde_repeats_average_independent_kl_estimates(trainer):
+    """``kde_repeats`` R: Eq. 6's KL is the mean of R estimates, each from keys split from the
+    rebuild's; R = 1 is the single estimate from the rebuild's own keys (as before)."""
+    m = _member_with_full_vq_buffer(trainer)
+    n, bw = trainer.cfg.kde_samples, 0.2
+    kl = jax.jit(lambda ka, kl_, kf, r: trainer.state_kl(m.vq_buffer, ka, kl_, kf, n, bw, r),
+                 static_argnums=3)
+    keys = jax.random.split(jax.random.key(5), 3)
+    one = float(kl(*keys, 1))
+    assert np.isfinite(one) and one > 0
+    split = [jax.random.split(k, 4) for k in keys]
+    singles = [float(kl(split[0][i], split[1][i], split[2][i], 1)) for i in range(4)]
+    assert len(set(singles)) == 4  # four different draws
+    np.testing.assert_allclose(float(kl(*keys, 4)), np.mean(singles), rtol=1e-5)
+
+
 def test_eq5_picks_use_the_recent_counts(trainer, run_a, restore):
     """Wiring: with no visits since the rebuild and a VQ buffer holding only one landmark's
     observation, ``_choose_goals`` never picks that landmark with ``recent_counts`` on (its
@@ -595,6 +611,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(buffer_size=200), "buffer_size", "200"),  # < num_envs * horizon = 2 * 150
     (dict(vq_buffer_size=100), "vq_buffer_size", "100"),  # < horizon 150
     (dict(kde_samples=5000), "kde_samples", "5000"),
+    (dict(kde_repeats=0), "kde_repeats", "0"),
     (dict(max_waypoints=1), "max_waypoints", "1"),
     (dict(agent="ppo"), "agent", "ppo"),
     (dict(gamma=1.5), "gamma", "1.5"),

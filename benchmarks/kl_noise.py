@@ -9,7 +9,9 @@ and final-goal examples from the VQ buffer, ``curriculum.kde_kl``) with ``--repe
 (the run's own ``kde_samples`` is always among them), and prints the spread of KL and alpha.
 
 ``--kde-repeats`` gives the trainer's ``kde_repeats`` values to try: each redraw is then the mean
-of that many estimates (``Trainer.state_kl``'s ``repeats``).
+of that many estimates (``Trainer.state_kl``'s ``repeats``); the run's own value is always among
+them. (A run dir from before session 9 has no ``kde_repeats`` in its config.json and reads as
+the new default, 4, though its rows used 1.)
 
     python benchmarks/kl_noise.py RUN_DIR --repeats 32 --samples 500,2000,8000 --out kl.json
     python benchmarks/kl_noise.py RUN_DIR --samples 2000 --kde-repeats 1,4 --out kl.json
@@ -52,6 +54,7 @@ def main():
 
     cfg, sweeps, ablations = load_run_config(args.run_dir)
     sizes = sorted(set(sizes) | {cfg.kde_samples})  # always the run's own sample count
+    kde_repeats = sorted(set(kde_repeats) | {cfg.kde_repeats})  # and its own repeats
     labels, hp = members_of(cfg, sweeps, ablations)
     env = make_env(cfg)
     trainer = make_train(cfg, env, n_members=len(labels))
@@ -89,7 +92,8 @@ def main():
     rows = [r for r in rows if r["env_steps"] <= int(state.env_steps)]
     recent = np.asarray([r["kl"] for r in rows[-10:]], np.float64)
     print(f"run {args.run_dir} at {int(state.env_steps)} env steps, {args.repeats} keys per size;"
-          f" the run's own kde_samples: {cfg.kde_samples} (its logged KL rows used it)")
+          f" the run's own kde_samples: {cfg.kde_samples}, kde_repeats: {cfg.kde_repeats}"
+          " (its logged KL rows used them)")
     print(f"{'member':28} {'samples':>7} {'reps':>4} {'KL mean':>8} {'std':>6} {'min':>6} {'max':>6} "
           f"{'alpha min':>9} {'max':>5} {'>=0.9':>6}")
     for t in table:
@@ -102,7 +106,7 @@ def main():
     if args.out:
         with open(args.out, "w") as fh:
             json.dump({"run_dir": args.run_dir, "env_steps": int(state.env_steps),
-                       "run_kde_samples": cfg.kde_samples,
+                       "run_kde_samples": cfg.kde_samples, "run_kde_repeats": cfg.kde_repeats,
                        "repeats": args.repeats, "rows": table,
                        "run_kl_last_rows": recent.tolist(), "labels": labels}, fh, indent=1)
 

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 from typing import Any, Callable, Sequence
 
-from envs_mjx import _cpu_cholesky
+from envs_mjx import _cpu_linalg
 from envs_mjx.maze import MazeSpec, parse_grid, wall_boxes, wall_segments  # noqa: F401
 
-# jax < 0.11 on the CPU: MJX's batched Cholesky can deadlock there (see the module); mend it
-# before anything is traced.
-_cpu_cholesky.apply()
+# jax < 0.11 on the CPU: MJX's batched Cholesky and triangular solves can deadlock there (see
+# the module); mend it before anything is traced.
+_cpu_linalg.apply()
 
 # Maps of SPEC section 1 (rows top to bottom).
 N_MAZE = ["BBBBB", "BR..B", "BBB.B", "BG..B", "BBBBB"]

@@ -29,14 +29,8 @@ def main():
     from envs_mjx import _cpu_linalg
     if jax.default_backend() != "cpu":
         raise ValueError(f"backend: this measures the CPU mend, got {jax.default_backend()!r}")
-    if args.mode != "mended":
-        from jax._src.interpreters import mlir
-        from jax._src.lax import linalg as lax_linalg
-        pick = {"lapack": (lax_linalg._cholesky_cpu_lowering, lax_linalg._triangular_solve_cpu_lower),
-                "xla": (lax_linalg._cholesky_lowering, lax_linalg._triangular_solve_lowering)}
-        chol, trsm = pick[args.mode]
-        mlir.register_lowering(lax_linalg.cholesky_p, chol, platform="cpu")
-        mlir.register_lowering(lax_linalg.triangular_solve_p, trsm, platform="cpu")
+    if args.mode != "mended" and not _cpu_linalg.register(args.mode):
+        raise ValueError(f"--mode: {args.mode!r} needs jax's internal lowerings, not found here")
 
     env = envs_mjx.make(args.env)
     b, t = args.batch, args.steps
@@ -58,7 +52,7 @@ def main():
     run = time.perf_counter() - t0
     row = {"mode": args.mode, "env": args.env, "batch": b, "steps": t,
            "compile_and_first_s": round(first, 2), "run_s": round(run, 3),
-           "env_steps_per_s": round(b * t / run, 1), "mend_applied": _cpu_linalg.APPLIED,
+           "env_steps_per_s": round(b * t / run, 1),
            "finite": bool(jax.numpy.isfinite(xs).all()), "jax": jax.__version__}
     print(json.dumps(row))
     if args.out:

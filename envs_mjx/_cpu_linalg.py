@@ -56,11 +56,13 @@ def trsm_work(a_shape, b_shape, left_side: bool) -> float:
     return math.prod(b_shape[:-2]) * a_shape[-1] ** 2 * k
 
 
-def apply() -> bool:
-    """Register the size-dispatching lowerings for the CPU where needed; True if it did."""
-    global APPLIED
-    if APPLIED or not needed():
-        return APPLIED
+def register(mode: str = "by_size") -> bool:
+    """Register CPU lowerings of Cholesky and triangular solve: ``"by_size"`` (the mend: XLA's
+    from ``WORK_LIMIT`` on, LAPACK below), ``"xla"`` (XLA's for every batch) or ``"lapack"``
+    (jaxlib's own, the mend undone; ``benchmarks/cpu_linalg_cost.py`` times all three). False,
+    registering nothing, where jax's internals are laid out otherwise."""
+    if mode not in ("by_size", "xla", "lapack"):
+        raise ValueError(f"mode: must be 'by_size', 'xla' or 'lapack', got {mode!r}")
     try:
         from jax._src import core
         from jax._src.interpreters import mlir
@@ -80,10 +82,16 @@ def apply() -> bool:
             return (lapack if small else generic)(ctx, *args, **params)
         return lowering
 
-    mlir.register_lowering(chol[0], by_size(chol[1], chol[2], lambda s, p: cholesky_work(s[0])),
-                           platform="cpu")
-    mlir.register_lowering(trsm[0], by_size(trsm[1], trsm[2],
-                                            lambda s, p: trsm_work(s[0], s[1], p["left_side"])),
-                           platform="cpu")
-    APPLIED = True
+    works = (lambda s, p: cholesky_work(s[0]), lambda s, p: trsm_work(s[0], s[1], p["left_side"]))
+    for (prim, generic, lapack), work in zip((chol, trsm), works):
+        rule = {"by_size": by_size(generic, lapack, work), "xla": generic, "lapack": lapack}[mode]
+        mlir.register_lowering(prim, rule, platform="cpu")
     return True
+
+
+def apply() -> bool:
+    """Register the size-dispatching lowerings for the CPU where needed; True if it did."""
+    global APPLIED
+    if not APPLIED and needed():
+        APPLIED = register("by_size")
+    return APPLIED

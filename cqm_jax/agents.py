@@ -478,7 +478,8 @@ class Agent:
         metrics = {
             "critic_loss": c_loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(y),
             "actor_loss": a_loss, "alpha_loss": al_loss, "entropy": entropy,
-            "alpha": jnp.exp(log_alpha) if self.kind == "sac" else jnp.float32(0),
+            # SAC's temperature ("alpha" in the trainer's metrics is Eq. 6's mixture ratio)
+            "sac_alpha": jnp.exp(log_alpha) if self.kind == "sac" else jnp.float32(0),
             "actor_updated": do_actor.astype(jnp.float32),
             "graph_critic_loss": g_loss, "graph_q_mean": jnp.mean(gq),
             "graph_target_mean": jnp.mean(gy),

@@ -87,6 +87,10 @@ class Config:
     encoder_features: int = 50
     encoder_filters: int = 32
     encoder_strides: tuple = (2, 2, 2, 1)
+    # SAC's temperature at initialisation (ours; static: it sets the initial log-alpha, which
+    # then adapts at sac_alpha_lr towards entropy -action_size). The paper gives none; 1.0 is
+    # Stable-Baselines3's "auto" start (CURROT's SAC), pytorch_sac starts at 0.1.
+    sac_init_alpha: float = 1.0
     # --- agent (traced)
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
@@ -355,7 +359,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(0 < cfg.gamma < 1, "gamma", "must lie in (0, 1)")
     need(cfg.updates_per_step > 0, "updates_per_step", "must be positive")
     need(cfg.vq_updates_per_step > 0, "vq_updates_per_step", "must be positive")
-    for f in ("actor_lr", "critic_lr", "vq_lr", "sac_alpha_lr", "kde_bandwidth"):
+    for f in ("actor_lr", "critic_lr", "vq_lr", "sac_alpha_lr", "kde_bandwidth", "sac_init_alpha"):
         need(getattr(cfg, f) > 0, f, "must be positive")
     for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only",
               "early_resample", "vq_data_init", "start_landmark", "recent_counts"):

@@ -58,6 +58,7 @@ FIELD_HELP = {
     "random_eps": "TD3 share of uniform-random actions", "policy_noise": "TD3 target-policy noise",
     "noise_clip": "TD3 target-noise clip",
     "action_l2": "TD3 actor action L2 penalty", "sac_alpha_lr": "SAC temperature learning rate",
+    "sac_init_alpha": "SAC temperature at initialisation (ours, static; 1.0 as SB3's auto)",
     "her_ratio": "HER relabel ratio, agent critic", "graph_her_ratio": "HER ratio, graph critic",
     "num_codes": "VQ-VAE codebook size k", "code_dim": "VQ-VAE code dimension",
     "vq_hidden": "VQ-VAE MLP hidden sizes", "vq_buffer_size": "VQ buffer (recent) in transitions",

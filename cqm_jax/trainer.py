@@ -692,7 +692,7 @@ def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:
     agent = make_agent(cfg.agent_kind, env.observation_size, env.action_size, env.action_low,
                        env.action_high, hidden=cfg.hidden, gamma=cfg.gamma,
                        actor_every=cfg.actor_every, target_every=cfg.target_every,
-                       image_shape=shape, encoder_features=cfg.encoder_features,
+                       init_alpha=cfg.sac_init_alpha, image_shape=shape, encoder_features=cfg.encoder_features,
                        encoder_filters=cfg.encoder_filters,
                        encoder_strides=tuple(cfg.encoder_strides),
                        fuse_critics={"on": True, "off": False}.get(cfg.fuse_critics),

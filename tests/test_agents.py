@@ -151,7 +151,7 @@ def test_sac_losses_match_hand_computation():
     entropy = -float(np.mean(logp1))
     step = float(new.log_alpha - state.log_alpha)
     np.testing.assert_allclose(step, -3e-4 * np.sign(entropy + ACT), rtol=1e-3)
-    np.testing.assert_allclose(m["alpha"], 0.5 * np.exp(step), rtol=1e-5)
+    np.testing.assert_allclose(m["sac_alpha"], 0.5 * np.exp(step), rtol=1e-5)
 
 
 # ---- schedules -----------------------------------------------------------------------------------

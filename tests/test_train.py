@@ -424,6 +424,16 @@ def test_eq5_picks_use_the_recent_counts(trainer, run_a, restore):
     assert node not in on and sum(on.values()) == sum(off.values())
 
 
+def test_sac_init_alpha_sets_the_initial_temperature(env):
+    """``sac_init_alpha`` reaches the agent: a fresh SAC state starts at that temperature."""
+    for value in (1.0, 0.1):
+        tr = make_train(CFG.replace(agent="sac", sac_init_alpha=value), env, 1)
+        log_alpha = jax.eval_shape(tr.agent.init, jax.random.key(0)).log_alpha
+        assert log_alpha.shape == ()
+        np.testing.assert_allclose(float(tr.agent.init(jax.random.key(0)).log_alpha),
+                                   math.log(value), rtol=1e-6)
+
+
 def test_first_rebuild_waits_for_one_iteration_of_updates(env):
     """A rebuild runs before its iteration's updates, so even when the random phase is one
     iteration (20 random episodes over 32 envs in the presets) the first comes at the end of
@@ -612,6 +622,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(vq_buffer_size=100), "vq_buffer_size", "100"),  # < horizon 150
     (dict(kde_samples=5000), "kde_samples", "5000"),
     (dict(kde_repeats=0), "kde_repeats", "0"),
+    (dict(sac_init_alpha=0.0), "sac_init_alpha", "0.0"),
     (dict(max_waypoints=1), "max_waypoints", "1"),
     (dict(agent="ppo"), "agent", "ppo"),
     (dict(gamma=1.5), "gamma", "1.5"),

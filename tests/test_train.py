@@ -428,10 +428,9 @@ def test_sac_init_alpha_sets_the_initial_temperature(env):
     """``sac_init_alpha`` reaches the agent: a fresh SAC state starts at that temperature."""
     for value in (1.0, 0.1):
         tr = make_train(CFG.replace(agent="sac", sac_init_alpha=value), env, 1)
-        log_alpha = jax.eval_shape(tr.agent.init, jax.random.key(0)).log_alpha
+        log_alpha = tr.agent.init(jax.random.key(0)).log_alpha
         assert log_alpha.shape == ()
-        np.testing.assert_allclose(float(tr.agent.init(jax.random.key(0)).log_alpha),
-                                   math.log(value), rtol=1e-6)
+        np.testing.assert_allclose(float(log_alpha), math.log(value), rtol=1e-6)
 
 
 def test_first_rebuild_waits_for_one_iteration_of_updates(env):

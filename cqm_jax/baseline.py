@@ -195,12 +195,21 @@ class Baseline:
                                ro.task_goal_state)
 
     def episode_metrics(self, ro: Rollout, prefix: str = "") -> dict:
-        """success (at o_H), success_any (some o_t, t >= 1), final_distance (x-y at o_H)."""
-        dist = jnp.linalg.norm(self.env.xy(ro.test_obs()[:, -1]) - self.env.xy(ro.test_goal()),
-                               axis=-1)
+        """success (at o_H), success_any (some o_t, t >= 1), final_distance (x-y at o_H).
+
+        Beside them the stay-put baseline: ``start_success``, the share of episodes whose goal
+        the start o_0 already reaches (what an agent that never moves scores), and
+        ``start_distance``, the mean x-y distance from o_0 to the goal (to read
+        ``final_distance`` against)."""
+        obs, goal = ro.test_obs(), ro.test_goal()
+        dist = jnp.linalg.norm(self.env.xy(obs[:, -1]) - self.env.xy(goal), axis=-1)
+        start_dist = jnp.linalg.norm(self.env.xy(obs[:, 0]) - self.env.xy(goal), axis=-1)
+        at_start = self.env.goal_reached(obs[:, 0], goal).astype(jnp.float32)
         return {prefix + "success": jnp.mean(ro.reached[:, -1].astype(jnp.float32)),
                 prefix + "success_any": jnp.mean(jnp.any(ro.reached, 1).astype(jnp.float32)),
-                prefix + "final_distance": jnp.mean(dist)}
+                prefix + "final_distance": jnp.mean(dist),
+                prefix + "start_success": jnp.mean(at_start),
+                prefix + "start_distance": jnp.mean(start_dist)}
 
     def update_steps(self, agent_state: AgentState, buffer_state: BufferState, key, hparams: dict,
                      n_updates: int, batch_size: int, first_step: jax.Array | None = None,

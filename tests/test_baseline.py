@@ -120,6 +120,9 @@ def test_rollout_follows_goal_callback_and_reset_goals():
     np.testing.assert_allclose(
         m["final_distance"], np.linalg.norm(ro.obs[:, -1] - np.asarray(task), axis=-1).mean(),
         rtol=1e-6)
+    start_d = np.linalg.norm(ro.obs[:, 0] - np.asarray(task), axis=-1)
+    np.testing.assert_allclose(m["start_distance"], start_d.mean(), rtol=1e-6)
+    np.testing.assert_allclose(m["start_success"], (start_d <= 0.5).mean())
 
 
 def test_iteration_random_phase_buffer_and_single_trace():

@@ -19,3 +19,5 @@ goal_noise: 2.0
 vq_buffer_size: 10000
 beta: -3.0
 kappa: 0.002
+# ours (session 11): landmarks are stored real observations, one per code (Config.stored_landmarks)
+stored_landmarks: 1.0

@@ -6,9 +6,17 @@ float32 `hparams` dict (sweeps) with no retrace. Static: shapes, gamma, the upda
 
 All learning happens in the *normalised* action space [-1, 1]^d (`a_unit`); `act` returns actions
 in [low, high]. Observations and goals go through one running mean/std normaliser (ours, as in
-HER's baselines: (x - mean) / max(std, 1e-2), clipped to +-5), updated from each batch's `obs`
-after the gradient step; it starts at mean 0, std 1, so the first step sees the raw inputs
-(clipped to +-5). `normalize_obs=False` turns it off.
+HER's baselines: (x - mean) / max(std, 1e-2), clipped to +-5); it starts at mean 0, std 1.
+What feeds it is the traced 0/1 hparam ``norm_from_rollouts`` (ours):
+- 1: `observe` merges every observation a training rollout collected, once, before that
+  iteration's updates; the statistics are those of all data collected so far, each observation
+  counted once (HER's baselines count each stored episode once, too).
+- 0 (the only rule until session 11): every `update` merges its batch's `obs` after the
+  gradient step. Replayed data are counted again at every step that samples them, so the first
+  iteration's data weigh about H_K (the K-th harmonic number) times a batch of data after K
+  iterations, the newest 1/K: the statistics lag the explored area (on AntUMaze, random-phase
+  x-y std 0.45, so a goal 2.3 m from the start already clips at 5).
+`normalize_obs=False` turns it off.
 
 Losses (B = batch, y clipped to [-1/(1-gamma), 0] since rewards are 0/-1 and there is no
 termination: every transition bootstraps; on images read o, g as features, see below):
@@ -69,7 +77,7 @@ from cqm_jax.networks import (
 )
 
 AGENT_KINDS = ("td3", "sac")
-_COMMON_HPARAMS = {"actor_lr": 1e-4, "critic_lr": 1e-3, "tau": 0.005}
+_COMMON_HPARAMS = {"actor_lr": 1e-4, "critic_lr": 1e-3, "tau": 0.005, "norm_from_rollouts": 1.0}
 _KIND_HPARAMS = {
     "td3": {"expl_noise": 0.1, "random_eps": 0.2, "policy_noise": 0.05, "noise_clip": 0.5,
             "action_l2": 0.01},
@@ -225,6 +233,16 @@ class Agent:
         std = jnp.maximum(jnp.sqrt(norm.var), _NORM_STD_MIN)
         return jnp.clip((x.astype(jnp.float32) - norm.mean) / std, -_NORM_CLIP, _NORM_CLIP)
 
+    def observe(self, state: AgentState, obs, hparams: dict) -> AgentState:
+        """Merge collected observations (..., obs_size) into the normaliser when
+        ``hparams["norm_from_rollouts"]`` is on (> 0.5); else, for images, or with
+        ``normalize_obs=False``, ``state`` unchanged (see the module doc)."""
+        if self.is_image or not self.normalize_obs:
+            return state
+        new = self._update_norm(state.norm, jnp.reshape(obs, (-1, self.obs_size)))
+        on = hparams["norm_from_rollouts"] > 0.5
+        return state.replace(norm=jax.tree.map(lambda a, b: jnp.where(on, a, b), new, state.norm))
+
     def _update_norm(self, norm: NormState, x) -> NormState:
         """Chan et al.'s parallel mean/variance update with the rows of x (B, obs_size)."""
         x = x.astype(jnp.float32)
@@ -235,6 +253,14 @@ class Agent:
         mean = norm.mean + delta * n_b / total
         m2 = norm.var * norm.count + var_b * n_b + jnp.square(delta) * norm.count * n_b / total
         return NormState(count=total, mean=mean, var=m2 / total)
+
+    def _batch_norm(self, norm: NormState, obs, hparams) -> NormState:
+        """``update``'s normaliser: merged with the batch's obs unless ``norm_from_rollouts``."""
+        if self.is_image or not self.normalize_obs:
+            return norm
+        new = self._update_norm(norm, obs)
+        off = hparams["norm_from_rollouts"] <= 0.5
+        return jax.tree.map(lambda a, b: jnp.where(off, a, b), new, norm)
 
     def _unit(self, action):
         return normalise_action(action, jnp.asarray(self.action_low), jnp.asarray(self.action_high))
@@ -473,7 +499,7 @@ class Agent:
             target_graph_params=targets[2],
             actor_opt_state=actor_opt, critic_opt_state=critic_opt, graph_opt_state=graph_opt,
             log_alpha=log_alpha, alpha_opt_state=alpha_opt,
-            norm=self._update_norm(state.norm, batch.obs) if self.normalize_obs else state.norm,
+            norm=self._batch_norm(state.norm, batch.obs, hparams),
             step=state.step + 1)
         metrics = {
             "critic_loss": c_loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(y),

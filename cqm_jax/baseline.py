@@ -277,8 +277,9 @@ class Baseline:
         random_phase = state.iteration < self.random_iterations
         ro = self.rollout(state.agent, k_roll, hparams, random_actions=random_phase)
         buffer_state = self.store(state.buffer, ro)
+        agent_state = self.agent.observe(state.agent, ro.obs, hparams)  # norm_from_rollouts
         agent_state, update_metrics = self.update_steps(
-            state.agent, buffer_state, k_update, hparams, self.updates_per_iter, self.batch_size)
+            agent_state, buffer_state, k_update, hparams, self.updates_per_iter, self.batch_size)
         env_steps = state.env_steps + self.num_envs * self.env.horizon
         metrics = {**self.episode_metrics(ro), **update_metrics,
                    "random_phase": random_phase.astype(jnp.float32), "env_steps": env_steps}

@@ -25,7 +25,7 @@ TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "
           "noise_clip", "action_l2", "sac_alpha_lr", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
           "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only", "early_resample",
           "vq_data_init", "start_landmark", "recent_counts", "waypoint_radius", "curriculum", "use_graph",
-          "planning", "goal_convergence")
+          "planning", "goal_convergence", "norm_from_rollouts", "stored_landmarks")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
@@ -95,6 +95,11 @@ class Config:
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
     tau: float = 0.005  # Polyak 0.995
+    # 1 (ours, the default since session 11): the agent's observation normaliser merges each
+    # collected observation once, after its rollout (agents.Agent.observe); 0: every update
+    # merges its batch's obs, so replayed early data dominate the statistics (weight ~ the
+    # harmonic number of the iterations since) and positions past ~5 early std clip.
+    norm_from_rollouts: float = 1.0
     expl_noise: float = 0.1
     random_eps: float = 0.2
     policy_noise: float = 0.05
@@ -167,6 +172,15 @@ class Config:
     # graph_every 1 every iteration does. The paper: "occurrences of l_i in recent episodes",
     # "re-initialized when the graph is reconstructed".
     recent_counts: float = 1.0
+    # 1 (ours; the ant presets' default since session 11): state envs' landmarks are stored
+    # real observations, per code one recent observation quantised to it (drawn anew at every
+    # rebuild from landmark_candidates of the VQ buffer; a code none of them quantises to is
+    # not a node), as the image envs' are (SPEC); 0: the decoded codes psi(e_k) (the paper's
+    # state-env landmarks). Why: Eq. 2's raw-space reconstruction weighs each dimension by its
+    # spread; the ant's 14 velocities carry ~95 % of a random ant's variance and x-y ~1 %, so
+    # its codes split body states and every decoded code sits near the mean position: every
+    # landmark within ~1.5 of the start for 291k steps (benchmarks/results/antumaze_h100_session8).
+    stored_landmarks: float = 0.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")
     use_graph: float = 1.0  # 0: direct TemporalDist instead of geodesic ("without graph")
@@ -174,8 +188,8 @@ class Config:
     goal_convergence: float = 1.0  # 0: alpha = 0 ("without goal convergence")
     landmarks: str = "codes"  # codes | replay ("landmarks from replay buffer")
     replay_candidates: int = 2048
-    landmark_candidates: int = 2048  # image envs: recent observations scanned per rebuild for
-    # each code's stored landmark (a real observation quantised to it)
+    landmark_candidates: int = 2048  # image envs and stored_landmarks: recent observations
+    # scanned per rebuild for each code's stored landmark (a real observation quantised to it)
     # --- run
     seed: int = 0
     seeds: int = 1
@@ -342,6 +356,8 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
              "the recent end of the RL buffer)")
     need(cfg.agent in ("auto", "td3", "sac"), "agent", "must be 'td3', 'sac' or 'auto'")
     need(cfg.landmarks in ("codes", "replay"), "landmarks", "must be 'codes' or 'replay'")
+    need(cfg.stored_landmarks == 0 or cfg.landmarks == "codes", "stored_landmarks",
+         "must be 0 with landmarks='replay' (stored landmarks replace the decoded codes)")
     need(cfg.fuse_critics in ("auto", "on", "off"), "fuse_critics", "must be 'auto', 'on' or 'off'")
     need(cfg.matmul_precision in MATMUL_PRECISIONS, "matmul_precision",
          f"must be one of {sorted(MATMUL_PRECISIONS)}")
@@ -362,7 +378,8 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     for f in ("actor_lr", "critic_lr", "vq_lr", "sac_alpha_lr", "kde_bandwidth", "sac_init_alpha"):
         need(getattr(cfg, f) > 0, f, "must be positive")
     for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only",
-              "early_resample", "vq_data_init", "start_landmark", "recent_counts"):
+              "early_resample", "vq_data_init", "start_landmark", "recent_counts",
+              "norm_from_rollouts", "stored_landmarks"):
         need(0 <= getattr(cfg, f) <= 1, f, "must lie in [0, 1]")
     for f in SWITCHES:
         need(getattr(cfg, f) in (0, 1), f, "must be 0 or 1 (false or true)")

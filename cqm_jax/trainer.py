@@ -229,9 +229,13 @@ class Trainer:
         never saw. On an H200 (session 7, PointSpiralMaze at 440k) TemporalDist(o_0 -> the first
         cell of the shortest path, 4 steps) read 23-71 and from psi(phi(o_0)) 6-17
         (``benchmarks/inspect_run.py`` probes), and no member had a plan to the final goal.
+        With ``stored_landmarks`` on, o_0 itself: the landmarks are then real observations
+        like o_0, and psi(phi(o_0)) would carry its code's mean position, not the start's.
         """
         start = self.vq.reconstruct(m.vq, obs0).astype(obs0.dtype)
-        return jnp.where(graph_lib.switch_on(hp["start_landmark"]), start, obs0)
+        on = (graph_lib.switch_on(hp["start_landmark"])
+              & ~graph_lib.switch_on(hp["stored_landmarks"]))
+        return jnp.where(on, start, obs0)
 
     # images: a key of its own for the sampled histogram. fold_in(k, i) equals split(k, U)[i]
     # in this JAX, and the goal keys split k at most 3 ways, so index 0x5EED repeats none of
@@ -390,12 +394,7 @@ class Trainer:
         """Per code, a random candidate quantised to it (new); else the old landmark if it
         still quantises to its code; else the code has none (``filled`` False)."""
         k = self.cfg.num_codes
-        m = cand_img.shape[0]
-        codes = self._quantize(vq, cand_img)
-        u = jax.random.uniform(key, (m,))
-        best = jax.ops.segment_max(u, codes, num_segments=k)
-        winner = jax.ops.segment_max(jnp.where(u == best[codes], jnp.arange(m), -1), codes,
-                                     num_segments=k)
+        winner = pick_per_code(key, self._quantize(vq, cand_img), k)
         new = winner >= 0
         w = jnp.maximum(winner, 0)
         still = lm.filled & (self._quantize(vq, lm.image) == jnp.arange(k))
@@ -515,15 +514,23 @@ class Trainer:
                            cfg.kde_repeats)
         alpha = self._alpha(kl, hp)
         vq = self._resample_codes(m, m.vq, k_res, k_rs, usage=m.curriculum.counts)
+        valid = jnp.ones(cfg.num_codes if cfg.landmarks == "codes" else cfg.replay_candidates,
+                         bool)
         if cfg.landmarks == "codes":
             cands = self.vq.decode_codes(vq)
             codes = jnp.arange(cfg.num_codes, dtype=jnp.int32)
+            # stored_landmarks (traced): per code a recent observation quantised to it
+            recent = self._recent_obs(m.vq_buffer, k_cand, cfg.landmark_candidates)
+            winner = pick_per_code(k_cand, self.vq.quantize(vq, recent)[0], cfg.num_codes)
+            on = graph_lib.switch_on(hp["stored_landmarks"])
+            cands = jnp.where(on & (winner >= 0)[:, None], recent[jnp.maximum(winner, 0)], cands)
+            valid = jnp.where(on, winner >= 0, valid)
         else:
             replay = self._recent_obs(m.vq_buffer, k_cand, cfg.replay_candidates)
             cands, codes = graph_lib.landmarks_from_replay(self.vq, vq, replay)
         pairwise = lambda a, b: self.agent.pairwise_temporal_distance(m.agent, a, b)
-        g = graph_lib.build_graph(cands, jnp.ones(cands.shape[0], bool), pairwise, self.max_nodes,
-                                  hp["cutoff"], cand_codes=codes)
+        g = graph_lib.build_graph(cands, valid, pairwise, self.max_nodes, hp["cutoff"],
+                                  cand_codes=codes)
         return m.replace(vq=vq, graph=g, alpha=jnp.asarray(alpha, jnp.float32), kl=kl,
                          curriculum=curr_lib.reset_counts(m.curriculum))
 
@@ -607,6 +614,7 @@ class Trainer:
         ro, ev = (jax.tree.map(lambda x: x[:n], ro_both), jax.tree.map(lambda x: x[n:], ro_both))
         plan = jax.tree.map(lambda x: x[:n], plan_both)
         m = self._store(m, ro)
+        m = m.replace(agent=self.agent.observe(m.agent, ro.obs, hp))  # norm_from_rollouts
         rebuild_fn = self._rebuild_image if self.image else self._rebuild
         m = jax.lax.cond(rebuild, lambda mm: rebuild_fn(mm, k_rb, hp), lambda mm: mm, m)
         n_upd = self.sizes["updates_per_iter"]
@@ -668,6 +676,16 @@ class Trainer:
         metrics["env_steps"] = (state.env_steps + self.sizes["steps_per_iter"]
                                 * (jnp.arange(cfg.iters_per_chunk, dtype=jnp.int32) + 1))
         return RunState(members=members, iteration=it, env_steps=env_steps), metrics
+
+
+def pick_per_code(key, codes: jax.Array, k: int) -> jax.Array:
+    """For each of ``k`` codes, the index of one row of ``codes`` (M,) equal to it, drawn
+    uniformly (the row with the largest uniform draw), or -1 where no row has that code."""
+    m = codes.shape[0]
+    u = jax.random.uniform(key, (m,))
+    best = jax.ops.segment_max(u, codes, num_segments=k)
+    return jax.ops.segment_max(jnp.where(u == best[codes], jnp.arange(m), -1), codes,
+                               num_segments=k)
 
 
 def _mean_of_draws(estimate, keys, repeats: int):

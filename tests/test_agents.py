@@ -309,7 +309,9 @@ def test_probe_chain_learns_analytic_q_and_temporal_distance(kind, dtype):
             k1, k2, k3 = jax.random.split(k, 3)
             return agent.update(state, chain_batch(k1), chain_batch(k2), k3, hp)[0], None
         k_init, k_train = jax.random.split(key)
-        return jax.lax.scan(_step, agent.init(k_init), jax.random.split(k_train, 2000))[0]
+        # the chain's states feed the normaliser once (norm_from_rollouts, the default)
+        init = agent.observe(agent.init(k_init), jnp.arange(K + 1.0)[:, None], hp)
+        return jax.lax.scan(_step, init, jax.random.split(k_train, 2000))[0]
 
     state = train(jax.random.PRNGKey(0))
     ks, gs = (x.ravel().astype(np.float32) for x in np.meshgrid(np.arange(K + 1),
@@ -431,3 +433,30 @@ def test_fused_critics_make_the_separate_critics_updates(kind):
                                                                hp))(state)).count("dot_general")
     chex.assert_trees_all_close(out[False], out[True], rtol=2e-5, atol=2e-5)
     assert dots[True] < dots[False]
+
+
+@pytest.mark.parametrize("kind", ["td3", "sac"])
+def test_norm_from_rollouts_picks_what_feeds_the_normaliser(kind):
+    """``norm_from_rollouts`` on: ``observe`` merges collected observations (any leading dims)
+    into the running mean/variance and ``update`` leaves it alone; off: ``observe`` is a no-op
+    and ``update`` merges its batch's obs."""
+    agent = make_agent(kind, OBS, ACT, LOW, HIGH, hidden=HIDDEN)
+    state = agent.init(jax.random.PRNGKey(0))
+    on, off = hparams(kind), hparams(kind, norm_from_rollouts=0.0)
+    assert float(on["norm_from_rollouts"]) == 1.0
+    rows = jax.random.normal(jax.random.PRNGKey(1), (4, 5, OBS)) * 3.0 + 2.0
+    seen = agent.observe(state, rows, on)
+    flat = np.asarray(rows).reshape(-1, OBS)
+    np.testing.assert_allclose(seen.norm.count, 20.0)
+    np.testing.assert_allclose(seen.norm.mean, flat.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(seen.norm.var, flat.var(0), rtol=1e-4)
+    np.testing.assert_array_equal(agent.observe(state, rows, off).norm.var, state.norm.var)
+    b = hand_batch(jax.random.PRNGKey(2))
+    upd = lambda s, hp: agent.update(s, b, b, jax.random.PRNGKey(3), hp)[0].norm
+    kept = upd(seen, on)
+    for x, y in ((kept.count, seen.norm.count), (kept.mean, seen.norm.mean),
+                 (kept.var, seen.norm.var)):
+        np.testing.assert_array_equal(x, y)
+    merged = upd(state, off)
+    np.testing.assert_allclose(merged.count, B)
+    np.testing.assert_allclose(merged.mean, np.asarray(b.obs).mean(0), rtol=1e-5)

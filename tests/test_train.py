@@ -433,6 +433,42 @@ def test_sac_init_alpha_sets_the_initial_temperature(env):
         np.testing.assert_allclose(float(log_alpha), math.log(value), rtol=1e-6)
 
 
+def test_stored_landmarks_are_buffer_observations_of_their_codes(trainer):
+    """``stored_landmarks`` on: every graph node is a VQ-buffer observation that quantises
+    (under the rebuilt codebook) to the node's code, and graph_start is o_0 itself; off: every
+    node is its decoded code psi(e_c), as before."""
+    from cqm_jax.trainer import hparams_from_config
+
+    m = _member_with_full_vq_buffer(trainer)
+    rebuild = jax.jit(trainer._rebuild)
+    hp0 = hparams_from_config(trainer.cfg)
+    hp1 = hparams_from_config(trainer.cfg.replace(stored_landmarks=1.0))
+    assert float(hp0["stored_landmarks"]) == 0.0
+    key = jax.random.key(7)
+    off, on = rebuild(m, key, hp0), rebuild(m, key, hp1)
+    # the same codebook either way (the switch acts on the landmarks only)
+    np.testing.assert_array_equal(np.asarray(off.vq.codebook), np.asarray(on.vq.codebook))
+    decoded = np.asarray(jax.jit(trainer.vq.decode_codes)(off.vq))
+    rows = np.asarray(m.vq_buffer.obs).reshape(-1, m.vq_buffer.obs.shape[-1])
+    row_codes = np.asarray(jax.jit(trainer.vq.quantize)(on.vq, jax.numpy.asarray(rows))[0])
+    for g, stored in ((off.graph, False), (on.graph, True)):
+        mask, codes = np.asarray(g.node_mask), np.asarray(g.node_code)
+        nodes = np.asarray(g.nodes)[mask]
+        assert mask.sum() >= 2
+        if not stored:
+            np.testing.assert_allclose(nodes, decoded[codes[mask]], rtol=1e-6, atol=1e-6)
+            continue
+        for node, code in zip(nodes, codes[mask]):
+            hit = np.flatnonzero(np.all(rows == node, axis=1))
+            assert hit.size and np.all(row_codes[hit] == code), code
+        # real observations spread like the data; the decoded codes sit closer to the mean
+        assert np.abs(nodes).max() > np.abs(decoded[codes[mask]]).max()
+    s0 = jax.jit(trainer._reset)(jax.random.key(5))
+    start = jax.jit(trainer.graph_start)
+    np.testing.assert_array_equal(np.asarray(start(on, hp1, s0.obs)), np.asarray(s0.obs))
+    assert not np.allclose(np.asarray(start(off, hp0, s0.obs)), np.asarray(s0.obs))
+
+
 def test_first_rebuild_waits_for_one_iteration_of_updates(env):
     """A rebuild runs before its iteration's updates, so even when the random phase is one
     iteration (20 random episodes over 32 envs in the presets) the first comes at the end of
@@ -635,6 +671,9 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(early_resample=2.0), "early_resample", "2.0"),
     (dict(vq_data_init=-1.0), "vq_data_init", "-1.0"),
     (dict(start_landmark=1.5), "start_landmark", "1.5"),
+    (dict(stored_landmarks=2.0), "stored_landmarks", "2.0"),
+    (dict(stored_landmarks=1.0, landmarks="replay"), "stored_landmarks", "1.0"),
+    (dict(norm_from_rollouts=-1.0), "norm_from_rollouts", "-1.0"),
     (dict(recent_counts=-0.5), "recent_counts", "-0.5"),
     (dict(matmul_precision="fp8"), "matmul_precision", "fp8"),
     (dict(activation_dtype="float16"), "activation_dtype", "float16"),

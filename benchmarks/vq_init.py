@@ -11,6 +11,17 @@ starting once from ``VQVAE.init`` (N(0, 1) codes: ``vq_data_init: 0``) and once 
 active codes (codes assigned in a batch) at a few update counts, the commitment loss and the
 reconstruction (fraction of variance unexplained). The real trainer's first iteration is this
 plus its interleaved agent updates, which do not touch the VQ-VAE.
+
+``--xy-spread R1,R2,...`` (session 11) asks where the landmarks lie instead: for each R the
+observations' x-y are shifted by uniform offsets in [-R, R]^2 (synthetic: the random-action body
+states of an agent that has explored a square of half-side R; R 0 is the data as collected),
+the data-initialised VQ-VAE is trained on them as above, and it reports the x-y share of the
+data's variance, the x-y reconstruction error against predicting the mean x-y, and the spread
+(RMS and max distance from the data's mean x-y) of the decoded codes psi(e_k) (the paper's
+landmarks, ``stored_landmarks: 0``) and of one stored observation per used code
+(``stored_landmarks: 1``), next to the data's own.
+
+    python benchmarks/vq_init.py --preset AntUMaze --seeds 1 --updates 2000 --xy-spread 0,1.5,3,6
 """
 
 from __future__ import annotations
@@ -30,6 +41,8 @@ def main():
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--updates", type=int, default=2000)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--xy-spread", default=None,
+                    help="comma list of half-sides R: report the landmarks' x-y spread instead")
     args = ap.parse_args()
     if args.seeds < 1 or args.updates < 11:
         raise ValueError(f"--seeds must be >= 1 and --updates >= 11, got {args.seeds}, "
@@ -78,6 +91,11 @@ def main():
         return jax.lax.scan(step, state, jax.random.split(key, args.updates))
 
     init_from_data = jax.jit(vq.init_codebook_from_data)
+    if args.xy_spread is not None:
+        spreads = [float(v) for v in args.xy_spread.split(",")]
+        if any(r < 0 for r in spreads):
+            raise ValueError(f"--xy-spread: half-sides must be >= 0, got {args.xy_spread!r}")
+        return _spread(args, cfg, vq, obs, init_from_data, spreads)
     at = sorted({0, 10, 100, args.updates // 2, args.updates - 1} & set(range(args.updates)))
     rows = []
     for seed in range(args.seeds):
@@ -102,6 +120,70 @@ def main():
                   f"{row['recon_first']:.3f} -> {row['recon_last']:.3f}", flush=True)
     save_results(args.out, rows, preset=args.preset, updates=args.updates,
                  observations=int(obs.shape[0]), vq_batch_size=batch, vq_lr=cfg.vq_lr)
+
+
+def _spread(args, cfg, vq, obs, init_from_data, spreads):
+    """The ``--xy-spread`` report (module doc)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from cqm_jax.trainer import pick_per_code
+
+    quantize, decode = jax.jit(vq.quantize), jax.jit(vq.decode_codes)
+    rows = []
+    for r in spreads:
+        for seed in range(args.seeds):
+            off = jax.random.uniform(jax.random.key(500 + seed), (obs.shape[0], 2),
+                                     minval=-r, maxval=r)
+            data = obs.at[:, :2].add(off)
+            pick = jax.random.choice(jax.random.key(200 + seed), data.shape[0],
+                                     (min(4096, data.shape[0]),), replace=False)
+            state = init_from_data(vq.init(jax.random.key(100 + seed)), data[pick],
+                                   jax.random.key(300 + seed))
+            state = _train_on(vq, cfg, data, state, jax.random.key(400 + seed), args.updates)
+            codes = np.asarray(quantize(state, data)[0])
+            used = np.unique(codes)
+            xy = np.asarray(data[:, :2])
+            centre = xy.mean(0)
+            recon = np.asarray(jax.jit(vq.reconstruct)(state, data))[:, :2]
+            decoded = np.asarray(decode(state))[used, :2]
+            winner = np.asarray(pick_per_code(jax.random.key(600 + seed), jnp.asarray(codes),
+                                              cfg.num_codes))
+            stored = xy[winner[winner >= 0]]
+            rms = lambda p: float(np.sqrt(np.mean(np.sum((p - centre) ** 2, 1))))
+            far = lambda p: float(np.max(np.linalg.norm(p - centre, axis=1)))
+            var = np.var(np.asarray(data), 0)
+            row = dict(xy_half_side=r, seed=seed, used_codes=int(used.size),
+                       xy_variance_share=float(var[:2].sum() / var.sum()),
+                       xy_recon_mse=float(np.mean(np.sum((recon - xy) ** 2, 1))),
+                       xy_mean_predictor_mse=float(np.mean(np.sum((xy - centre) ** 2, 1))),
+                       data_rms=rms(xy), data_max=far(xy),
+                       decoded_rms=rms(decoded), decoded_max=far(decoded),
+                       stored_rms=rms(stored), stored_max=far(stored))
+            rows.append(row)
+            print(f"R {r:g} seed {seed}: codes {row['used_codes']}, x-y variance share "
+                  f"{row['xy_variance_share']:.3f}, x-y recon {row['xy_recon_mse']:.3f} (mean "
+                  f"predictor {row['xy_mean_predictor_mse']:.3f}); distance from the mean x-y, "
+                  f"RMS / max: data {row['data_rms']:.2f} / {row['data_max']:.2f}, decoded "
+                  f"codes {row['decoded_rms']:.2f} / {row['decoded_max']:.2f}, stored "
+                  f"{row['stored_rms']:.2f} / {row['stored_max']:.2f}", flush=True)
+    save_results(args.out, rows, preset=args.preset, updates=args.updates,
+                 observations=int(obs.shape[0]), report="xy_spread")
+
+
+def _train_on(vq, cfg, data, state, key, updates):
+    """``updates`` VQ steps on batches of ``data`` (``main``'s ``train`` without metrics)."""
+    import jax
+
+    @jax.jit
+    def run(s, k):
+        def step(s, k):
+            idx = jax.random.randint(k, (cfg.vq_batch_size,), 0, data.shape[0])
+            return vq.update(s, data[idx], cfg.vq_lr)[0], None
+        return jax.lax.scan(step, s, jax.random.split(k, updates))[0]
+
+    return run(state, key)
 
 
 if __name__ == "__main__":

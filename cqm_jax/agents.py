@@ -509,6 +509,10 @@ class Agent:
             "actor_updated": do_actor.astype(jnp.float32),
             "graph_critic_loss": g_loss, "graph_q_mean": jnp.mean(gq),
             "graph_target_mean": jnp.mean(gy),
+            # the batches' mean reward: -1 where no goal is reached, 0 where all are (HER
+            # goals an agent that barely moves already reaches carry little signal)
+            "reward_mean": jnp.mean(batch.reward),
+            "graph_reward_mean": jnp.mean(graph_batch.reward),
         }
         return new_state, metrics
 

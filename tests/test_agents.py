@@ -120,6 +120,8 @@ def test_td3_losses_match_hand_computation():
     gq = np_q(state.graph_params, go, gg, ga_unit)
     np.testing.assert_allclose(m["graph_critic_loss"], np.sum(np.mean((gq - gy) ** 2, 1)),
                                rtol=1e-5)
+    np.testing.assert_allclose(m["reward_mean"], r.mean(), rtol=1e-6)
+    np.testing.assert_allclose(m["graph_reward_mean"], gr.mean(), rtol=1e-6)
 
 
 def test_sac_losses_match_hand_computation():

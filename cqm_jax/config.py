@@ -177,7 +177,7 @@ class Config:
     # rebuild from landmark_candidates of the VQ buffer; a code none of them quantises to is
     # not a node), as the image envs' are (SPEC); 0: the decoded codes psi(e_k) (the paper's
     # state-env landmarks). Why: Eq. 2's raw-space reconstruction weighs each dimension by its
-    # spread; the ant's 14 velocities carry ~95 % of a random ant's variance and x-y ~1 %, so
+    # spread; the ant's 14 velocities carry most of a random ant's variance and x-y 1-2 %, so
     # its codes split body states and every decoded code sits near the mean position: every
     # landmark within ~1.5 of the start for 291k steps (benchmarks/results/antumaze_h100_session8).
     stored_landmarks: float = 0.0

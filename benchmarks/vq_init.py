@@ -84,37 +84,43 @@ def main():
     batch = cfg.vq_batch_size
 
     @jax.jit
-    def train(state, key):
+    def train(state, data, key):
+        """``--updates`` VQ steps on batches drawn from ``data``: (state, per-step metrics)."""
         def step(s, k):
-            idx = jax.random.randint(k, (batch,), 0, obs.shape[0])
-            return vq.update(s, obs[idx], cfg.vq_lr)
+            idx = jax.random.randint(k, (batch,), 0, data.shape[0])
+            return vq.update(s, data[idx], cfg.vq_lr)
         return jax.lax.scan(step, state, jax.random.split(key, args.updates))
 
     init_from_data = jax.jit(vq.init_codebook_from_data)
+
+    def data_init(state, data, seed):
+        """``vq_data_init: 1``: the codebook from 4,096 (or all) of ``data``."""
+        pick = jax.random.choice(jax.random.key(200 + seed), data.shape[0],
+                                 (min(4096, data.shape[0]),), replace=False)
+        return init_from_data(state, data[pick], jax.random.key(300 + seed))
+
     if args.xy_spread is not None:
         spreads = [float(v) for v in args.xy_spread.split(",")]
         if any(r < 0 for r in spreads):
             raise ValueError(f"--xy-spread: half-sides must be >= 0, got {args.xy_spread!r}")
-        return _spread(args, cfg, vq, obs, init_from_data, spreads)
+        return _spread(args, cfg, vq, obs, train, data_init, spreads)
     at = sorted({0, 10, 100, args.updates // 2, args.updates - 1} & set(range(args.updates)))
     rows = []
     for seed in range(args.seeds):
-        for data_init in (0, 1):
+        for from_data in (0, 1):
             state = vq.init(jax.random.key(100 + seed))
-            if data_init:
-                pick = jax.random.choice(jax.random.key(200 + seed), obs.shape[0],
-                                         (min(4096, obs.shape[0]),), replace=False)
-                state = init_from_data(state, obs[pick], jax.random.key(300 + seed))
+            if from_data:
+                state = data_init(state, obs, seed)
             t = time.perf_counter()
-            _, m = train(state, jax.random.key(400 + seed))
+            _, m = train(state, obs, jax.random.key(400 + seed))
             m = jax.device_get(m)
-            row = dict(seed=seed, vq_data_init=data_init, seconds=time.perf_counter() - t,
+            row = dict(seed=seed, vq_data_init=from_data, seconds=time.perf_counter() - t,
                        active_codes_at={str(i): int(m["active_codes"][i]) for i in at},
                        active_codes_last100=float(np.mean(m["active_codes"][-100:])),
                        commit_first=float(m["commit"][0]), commit_last=float(m["commit"][-1]),
                        recon_first=float(m["recon"][0]), recon_last=float(m["recon"][-1]))
             rows.append(row)
-            print(f"seed {seed} vq_data_init {data_init}: active codes {row['active_codes_at']} "
+            print(f"seed {seed} vq_data_init {from_data}: active codes {row['active_codes_at']} "
                   f"(last 100 mean {row['active_codes_last100']:.1f}), commitment "
                   f"{row['commit_first']:.3g} -> {row['commit_last']:.3g}, recon "
                   f"{row['recon_first']:.3f} -> {row['recon_last']:.3f}", flush=True)
@@ -122,7 +128,7 @@ def main():
                  observations=int(obs.shape[0]), vq_batch_size=batch, vq_lr=cfg.vq_lr)
 
 
-def _spread(args, cfg, vq, obs, init_from_data, spreads):
+def _spread(args, cfg, vq, obs, train, data_init, spreads):
     """The ``--xy-spread`` report (module doc)."""
     import jax
     import jax.numpy as jnp
@@ -131,22 +137,20 @@ def _spread(args, cfg, vq, obs, init_from_data, spreads):
     from cqm_jax.trainer import pick_per_code
 
     quantize, decode = jax.jit(vq.quantize), jax.jit(vq.decode_codes)
+    reconstruct = jax.jit(vq.reconstruct)
     rows = []
     for r in spreads:
         for seed in range(args.seeds):
             off = jax.random.uniform(jax.random.key(500 + seed), (obs.shape[0], 2),
                                      minval=-r, maxval=r)
             data = obs.at[:, :2].add(off)
-            pick = jax.random.choice(jax.random.key(200 + seed), data.shape[0],
-                                     (min(4096, data.shape[0]),), replace=False)
-            state = init_from_data(vq.init(jax.random.key(100 + seed)), data[pick],
-                                   jax.random.key(300 + seed))
-            state = _train_on(vq, cfg, data, state, jax.random.key(400 + seed), args.updates)
+            state = data_init(vq.init(jax.random.key(100 + seed)), data, seed)
+            state, _ = train(state, data, jax.random.key(400 + seed))
             codes = np.asarray(quantize(state, data)[0])
             used = np.unique(codes)
             xy = np.asarray(data[:, :2])
             centre = xy.mean(0)
-            recon = np.asarray(jax.jit(vq.reconstruct)(state, data))[:, :2]
+            recon = np.asarray(reconstruct(state, data))[:, :2]
             decoded = np.asarray(decode(state))[used, :2]
             winner = np.asarray(pick_per_code(jax.random.key(600 + seed), jnp.asarray(codes),
                                               cfg.num_codes))
@@ -170,20 +174,6 @@ def _spread(args, cfg, vq, obs, init_from_data, spreads):
                   f"{row['stored_rms']:.2f} / {row['stored_max']:.2f}", flush=True)
     save_results(args.out, rows, preset=args.preset, updates=args.updates,
                  observations=int(obs.shape[0]), report="xy_spread")
-
-
-def _train_on(vq, cfg, data, state, key, updates):
-    """``updates`` VQ steps on batches of ``data`` (``main``'s ``train`` without metrics)."""
-    import jax
-
-    @jax.jit
-    def run(s, k):
-        def step(s, k):
-            idx = jax.random.randint(k, (cfg.vq_batch_size,), 0, data.shape[0])
-            return vq.update(s, data[idx], cfg.vq_lr)[0], None
-        return jax.lax.scan(step, s, jax.random.split(k, updates))[0]
-
-    return run(state, key)
 
 
 if __name__ == "__main__":

@@ -235,13 +235,19 @@ class Agent:
 
     def observe(self, state: AgentState, obs, hparams: dict) -> AgentState:
         """Merge collected observations (..., obs_size) into the normaliser when
-        ``hparams["norm_from_rollouts"]`` is on (> 0.5); else, for images, or with
-        ``normalize_obs=False``, ``state`` unchanged (see the module doc)."""
-        if self.is_image or not self.normalize_obs:
+        ``hparams["norm_from_rollouts"]`` is on (> 0.5); else, or with ``normalize_obs=False``
+        (always for images), ``state`` unchanged (see the module doc)."""
+        if not self.normalize_obs:
             return state
-        new = self._update_norm(state.norm, jnp.reshape(obs, (-1, self.obs_size)))
-        on = hparams["norm_from_rollouts"] > 0.5
-        return state.replace(norm=jax.tree.map(lambda a, b: jnp.where(on, a, b), new, state.norm))
+        return state.replace(norm=self._merge_where(
+            hparams["norm_from_rollouts"] > 0.5, state.norm,
+            jnp.reshape(obs, (-1, self.obs_size))))
+
+    def _merge_where(self, flag, norm: NormState, x) -> NormState:
+        """``norm`` merged with the rows of x where the traced bool ``flag`` holds, else
+        ``norm``."""
+        new = self._update_norm(norm, x)
+        return jax.tree.map(lambda a, b: jnp.where(flag, a, b), new, norm)
 
     def _update_norm(self, norm: NormState, x) -> NormState:
         """Chan et al.'s parallel mean/variance update with the rows of x (B, obs_size)."""
@@ -253,14 +259,6 @@ class Agent:
         mean = norm.mean + delta * n_b / total
         m2 = norm.var * norm.count + var_b * n_b + jnp.square(delta) * norm.count * n_b / total
         return NormState(count=total, mean=mean, var=m2 / total)
-
-    def _batch_norm(self, norm: NormState, obs, hparams) -> NormState:
-        """``update``'s normaliser: merged with the batch's obs unless ``norm_from_rollouts``."""
-        if self.is_image or not self.normalize_obs:
-            return norm
-        new = self._update_norm(norm, obs)
-        off = hparams["norm_from_rollouts"] <= 0.5
-        return jax.tree.map(lambda a, b: jnp.where(off, a, b), new, norm)
 
     def _unit(self, action):
         return normalise_action(action, jnp.asarray(self.action_low), jnp.asarray(self.action_high))
@@ -499,7 +497,9 @@ class Agent:
             target_graph_params=targets[2],
             actor_opt_state=actor_opt, critic_opt_state=critic_opt, graph_opt_state=graph_opt,
             log_alpha=log_alpha, alpha_opt_state=alpha_opt,
-            norm=self._batch_norm(state.norm, batch.obs, hparams),
+            # merged with the batch's obs unless norm_from_rollouts (then ``observe`` feeds it)
+            norm=(self._merge_where(hparams["norm_from_rollouts"] <= 0.5, state.norm, batch.obs)
+                  if self.normalize_obs else state.norm),
             step=state.step + 1)
         metrics = {
             "critic_loss": c_loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(y),

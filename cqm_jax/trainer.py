@@ -514,8 +514,6 @@ class Trainer:
                            cfg.kde_repeats)
         alpha = self._alpha(kl, hp)
         vq = self._resample_codes(m, m.vq, k_res, k_rs, usage=m.curriculum.counts)
-        valid = jnp.ones(cfg.num_codes if cfg.landmarks == "codes" else cfg.replay_candidates,
-                         bool)
         if cfg.landmarks == "codes":
             cands = self.vq.decode_codes(vq)
             codes = jnp.arange(cfg.num_codes, dtype=jnp.int32)
@@ -524,10 +522,11 @@ class Trainer:
             winner = pick_per_code(k_cand, self.vq.quantize(vq, recent)[0], cfg.num_codes)
             on = graph_lib.switch_on(hp["stored_landmarks"])
             cands = jnp.where(on & (winner >= 0)[:, None], recent[jnp.maximum(winner, 0)], cands)
-            valid = jnp.where(on, winner >= 0, valid)
+            valid = ~on | (winner >= 0)
         else:
             replay = self._recent_obs(m.vq_buffer, k_cand, cfg.replay_candidates)
             cands, codes = graph_lib.landmarks_from_replay(self.vq, vq, replay)
+            valid = jnp.ones(cands.shape[0], bool)
         pairwise = lambda a, b: self.agent.pairwise_temporal_distance(m.agent, a, b)
         g = graph_lib.build_graph(cands, valid, pairwise, self.max_nodes, hp["cutoff"],
                                   cand_codes=codes)

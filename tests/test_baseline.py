@@ -11,6 +11,8 @@ from cqm_jax.agents import make_agent
 from cqm_jax.baseline import default_baseline_hparams, make_baseline
 from cqm_jax.buffer import make_buffer
 
+from compile_opts import FULL_OPT
+
 
 @struct.dataclass
 class ToyState:
@@ -229,7 +231,8 @@ def learn_open_maze(kind, n_iterations, seed=0, eval_keys=(100, 101)):
                        random_iterations=2)
     hp = dict(default_baseline_hparams(kind), tau=jnp.float32(0.05))
     initial = jax.jit(bl.init)(jax.random.PRNGKey(seed))
-    state, metrics = jax.jit(lambda s: bl.run(s, hp, n_iterations))(initial)
+    state, metrics = jax.jit(lambda s: bl.run(s, hp, n_iterations),
+                             compiler_options=FULL_OPT)(initial)
     evaluate = jax.jit(bl.evaluate)
 
     def mean_eval(agent_state):

@@ -54,14 +54,17 @@ def shard_train(trainer, key, hparams, devices=None):
     """Jitted, sharded ``init`` and ``train_chunk`` plus the placed hyperparameters.
 
     Returns ``(init_fn, chunk_fn, hparams, state_sh, mesh)``: ``init_fn(key)`` builds the state
-    already partitioned; ``chunk_fn(state, hparams)`` keeps it so (the state is donated).
+    already placed by ``state_sh`` (committed, as a restored checkpoint is, so a fresh and a
+    resumed state reach ``chunk_fn`` alike: one trace, one compile); ``chunk_fn(state,
+    hparams)`` keeps it so (the state is donated).
     """
     mesh = member_mesh(trainer.n_members, devices)
     if mesh.devices.size == 1:  # one device: plain jits, the same program as without sharding
         dev = mesh.devices.flat[0]
         abstract = jax.eval_shape(trainer.init, key)
         state_sh = jax.tree.map(lambda _: jax.sharding.SingleDeviceSharding(dev), abstract)
-        return (jax.jit(trainer.init), jax.jit(trainer.train_chunk, donate_argnums=0),
+        return (jax.jit(trainer.init, out_shardings=state_sh),
+                jax.jit(trainer.train_chunk, donate_argnums=0),
                 jax.device_put(hparams, dev), state_sh, mesh)
     abstract = jax.eval_shape(trainer.init, key)
     state_sh = state_shardings(abstract, mesh)

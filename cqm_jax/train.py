@@ -347,9 +347,9 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
             f.writelines(kept)
         rows_all = [json.loads(line) for line in kept]
     else:
-        # committed like a restored state, so both lower to the same program (no recompile on
-        # resume, and a persistent compilation cache serves either)
-        state = jax.device_put(init_fn(key), state_sh)
+        # placed like a restored state (shard_train's init_fn), so both lower to the same
+        # program (no recompile on resume, and a persistent compilation cache serves either)
+        state = init_fn(key)
         start, rows_all = 0, []
         open(metrics_path, "w").close()
         ckpt.write_json_atomic(os.path.join(run_dir, "config.json"),

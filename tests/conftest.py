@@ -7,7 +7,8 @@
   time compiling tiny programs; at level 0 the tiny trainer's chunk compiled in 56 s instead of
   90 s on a 2-core CPU (and ran 0.66 s instead of 0.32 s). Tests that spend their time running
   (the learning checks) compile their programs at XLA's default level through
-  ``compile_opts.FULL_OPT``. Same HLO either way: only the LLVM code generation differs.
+  ``compile_opts.FULL_OPT``. The flag is the CPU backend's code-generation level; the
+  programs' HLO and what they compute are the tests' to check either way.
 """
 
 import os

@@ -28,9 +28,7 @@ SCRIPT = textwrap.dedent("""
     res = {"n_devices": len(jax.devices())}
     for n_dev in (2, 1):
         init_fn, chunk_fn, hp_d, state_sh, mesh = sharding.shard_train(tr, key, hp, jax.devices()[:n_dev])
-        # committed as train.run places it, so both chunks run one compiled program (an
-        # uncommitted first state made the second call compile again)
-        state = jax.device_put(init_fn(key), state_sh)
+        state = init_fn(key)  # committed: both chunks run one compiled program
         state, _ = chunk_fn(state, hp_d)
         if n_dev == 2:  # sharded save and restore in between
             checkpoint.save(out + "/ckpt", 1, state, {"chunk": 1, "rows": 0})

@@ -425,13 +425,17 @@ class Trainer:
         graph over the landmark images, count reset."""
         cfg, env = self.cfg, self.env
         k_kde, k_res, k_cand, k_rs, k_gf, k_lm = jax.random.split(key, 6)
-        def one(ka, kf):
+        k_like, k_gf = jax.random.split(k_gf)
+        def one(ka, kl, kf):
             achieved, _ = self._recent(m, ka, cfg.kde_samples)
-            final = env.render_state(env.final_goal_samples(kf, cfg.kde_samples))
+            # final-goal example states as the state path makes them: other recent states
+            # moved into the success disc (``like=``), so no MJX reset and settle is traced
+            _, like = self._recent(m, kl, cfg.kde_samples)
+            final = env.render_state(env.final_goal_samples(kf, cfg.kde_samples, like=like))
             return curr_lib.kde_kl(self._vq_latents(m.vq, final),
                                    self._vq_latents(m.vq, achieved), hp["kde_bandwidth"])
 
-        kl = _mean_of_draws(one, (k_kde, k_gf), cfg.kde_repeats)
+        kl = _mean_of_draws(one, (k_kde, k_like, k_gf), cfg.kde_repeats)
         alpha = self._alpha(kl, hp)
         vq = self._resample_codes(m, m.vq, k_res, k_rs, usage=m.curriculum.counts)
         cand_img, cand_state = self._recent(m, k_cand, cfg.landmark_candidates)
@@ -595,7 +599,11 @@ class Trainer:
         n = cfg.num_envs
         key, k_goal, k_roll, k_rb, k_upd, k_vq, k_eval, k_reset = jax.random.split(m.key, 8)
         random_phase = it < self.sizes["random_iters"]
-        state0 = self._reset(k_reset)  # final goals drawn by the env
+        # training and evaluation envs reset in one vmapped call (one traced reset: for the
+        # image envs a reset renders); the same values as two resets from k_reset and k_eval
+        keys = jnp.concatenate([jax.random.split(k_reset, n), jax.random.split(k_eval, n)])
+        reset_both = jax.vmap(env.reset)(keys)  # final goals drawn by the env
+        state0 = jax.tree.map(lambda x: x[:n], reset_both)
         if self.image:
             goal_img, goals, is_final = self._choose_goals_image(m, k_goal, hp, state0,
                                                                  random_phase)
@@ -606,7 +614,7 @@ class Trainer:
             start = state0.replace(goal=goals)
         # training envs [0, n) then evaluation envs [n, 2n) (final goals, no exploration, no
         # random actions), in one rollout with the agent and graph of the start of the iteration
-        both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), start, self._reset(k_eval))
+        both = jax.tree.map(lambda a, b: jnp.concatenate([a, b[n:]]), start, reset_both)
         explore = jnp.arange(2 * n) < n
         random_actions = explore & random_phase
         ro_both, plan_both = self._rollout(m, k_roll, hp, both, random_actions, explore)

@@ -159,15 +159,19 @@ class VisionPointMazeEnv(XYGoalTask):
         return np.asarray(jax.jit(self.render_state)(self.final_goals))
 
     # ----------------------------------------------------------------- dynamics
-    def _wrap(self, inner: point_lib.State, goal_image: jax.Array) -> VisionState:
-        return VisionState(obs=self.renderer.render(inner.qpos), goal=goal_image,
-                           reward=inner.reward, done=inner.done, inner=inner, info=inner.info)
+    def _wrap(self, inner: point_lib.State, goal_image: jax.Array,
+              obs_image: jax.Array | None = None) -> VisionState:
+        obs = self.renderer.render(inner.qpos) if obs_image is None else obs_image
+        return VisionState(obs=obs, goal=goal_image, reward=inner.reward, done=inner.done,
+                           inner=inner, info=inner.info)
 
     def reset(self, key: jax.Array, goal: jax.Array | None = None) -> VisionState:
         """Start near the origin; ``goal`` is a goal *state* (6,) or, if None, a random final
-        goal. Renders both the first observation and the goal image."""
+        goal. Renders the first observation and the goal image in one (vmapped) renderer
+        call, so a traced reset holds one copy of the renderer, not two."""
         inner = self.inner.reset(key, goal)
-        return self._wrap(inner, self.renderer.render(inner.goal[:3]))
+        imgs = jax.vmap(self.renderer.render)(jnp.stack([inner.qpos, inner.goal[:3]]))
+        return self._wrap(inner, imgs[1], obs_image=imgs[0])
 
     def step(self, state: VisionState, action: jax.Array) -> VisionState:
         """The point env's step on the underlying state, then the new image."""

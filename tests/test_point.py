@@ -117,24 +117,36 @@ def test_lockstep_with_numpy_reference(nmaze):
 
 
 @pytest.mark.parametrize("name", POINT_ENVS)
-def test_random_steps_never_enter_walls(name):
+def test_jit_vmap_smoke_and_random_steps_never_enter_walls(name):
+    """One jitted program per env (compiling the MJX step is most of the cost): vmapped reset
+    and 100 random steps of 100 envs. It traces once for two calls; after the first step every
+    env is at t = 1 with a reward in {0, -1}; in all 10,000 random steps nothing is NaN and the
+    agent never enters a wall cell nor comes closer than its collision radius to a wall face."""
+    chex.clear_trace_counter()
     env = envs_mjx.make(name)
     n_envs, n_steps = 100, 100  # 10,000 random steps
-    keys = jax.random.split(jax.random.key(1), n_envs)
 
     @jax.jit
-    def rollout(keys):
+    @chex.assert_max_traces(n=1)
+    def rollout(keys, k_act):
         states = jax.vmap(env.reset)(keys)
 
         def body(s, k):
             a = jax.random.uniform(k, (n_envs, 2), minval=env.action_low, maxval=env.action_high)
             s = jax.vmap(env.step)(s, a)
-            return s, s.obs
+            return s, (s.obs, s.t, s.reward)
 
-        _, obs = jax.lax.scan(body, states, jax.random.split(jax.random.key(2), n_steps))
-        return obs
+        _, out = jax.lax.scan(body, states, jax.random.split(k_act, n_steps))
+        return states, out
 
-    obs = np.asarray(rollout(keys)).reshape(-1, 6)
+    for i in range(2):
+        keys = jax.random.split(jax.random.key(1 + 10 * i), n_envs)
+        s0, (obs, t, reward) = rollout(keys, jax.random.key(2 + 10 * i))
+    assert s0.obs.shape == (n_envs, 6) and s0.goal.shape == (n_envs, 6)
+    assert obs.shape == (n_steps, n_envs, 6)
+    np.testing.assert_array_equal(np.asarray(t[0]), 1)
+    assert set(np.asarray(reward[0]).tolist()) <= {0.0, -1.0}
+    obs = np.asarray(obs).reshape(-1, 6)
     assert np.isfinite(obs).all()
     assert not env.spec.is_wall_at(obs[:, 0], obs[:, 1]).any()
     # the agent's centre keeps its collision radius from every wall face
@@ -178,27 +190,6 @@ def test_shortest_cell_path():
     assert all(spiral.free[i, j] for i, j in path) and len(set(path)) == len(path)
     with pytest.raises(ValueError, match="goal_cell"):
         maze_lib.shortest_cell_path(spec, (0, 0))  # a wall cell: never reached
-
-
-@pytest.mark.parametrize("name", POINT_ENVS)
-def test_jit_vmap_smoke_traces_once(name):
-    chex.clear_trace_counter()
-    env = envs_mjx.make(name)
-
-    @jax.jit
-    @chex.assert_max_traces(n=1)
-    def run(keys, actions):
-        s = jax.vmap(env.reset)(keys)
-        s = jax.vmap(env.step)(s, actions)
-        return s
-
-    keys = jax.random.split(jax.random.key(0), 8)
-    for i in range(3):
-        s = run(keys, jnp.full((8, 2), 0.1 * i))
-    assert s.obs.shape == (8, 6) and s.goal.shape == (8, 6)
-    assert np.isfinite(np.asarray(s.obs)).all()
-    np.testing.assert_array_equal(np.asarray(s.t), 1)
-    assert set(np.asarray(s.reward).tolist()) <= {0.0, -1.0}
 
 
 def test_reward_and_goal_test():

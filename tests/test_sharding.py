@@ -46,8 +46,10 @@ SCRIPT = textwrap.dedent("""
 
 def _run(tmp_path):
     out = tmp_path
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
-           "JAX_PLATFORMS": "cpu"}
+    # keep the flags conftest set (the CPU backend's optimisation level): replacing them made
+    # this subprocess compile at the default level, the slowest test of the suite
+    flags = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
+    env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     proc = subprocess.run([sys.executable, "-c", SCRIPT, str(out)], env=env,
                           cwd=root, capture_output=True, text=True, timeout=900)

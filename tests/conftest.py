@@ -2,21 +2,30 @@
 
 - A persistent XLA compilation cache so that identical programs (the same tiny trainer built
   twice, the notebook's run) compile once per test session.
-- XLA's CPU backend at optimisation level 0 (``XLA_FLAGS``, set before JAX starts, so the
-  subprocesses of the sharding, notebook and LAPACK tests get it too). Most tests spend their
-  time compiling tiny programs; at level 0 the tiny trainer's chunk compiled in 56 s instead of
-  90 s on a 2-core CPU (and ran 0.66 s instead of 0.32 s). Tests that spend their time running
-  (the learning checks) compile their programs at XLA's default level through
-  ``compile_opts.FULL_OPT``. The flag is the CPU backend's code-generation level; the
-  programs' HLO and what they compute are the tests' to check either way.
+- XLA's CPU compiler set for compile speed (``XLA_FLAGS``, set before JAX starts, so the
+  subprocesses of the sharding, notebook and LAPACK tests get them too): optimisation level 0,
+  the ``FAST_COMPILE`` preset, LLVM's expensive passes off. Most tests spend their time
+  compiling tiny programs. The tiny trainer's chunk (2 seeds) on this 2-core CPU: 90 s to
+  compile at the defaults, 56-77 s at level 0, 43-48 s with the preset too (session 13, two
+  compiles at a time; it then runs 2-3 s instead of 0.3 s). Tests that spend their time
+  running (the learning checks) compile at XLA's defaults through ``compile_opts.FULL_OPT``.
+  The flags choose how the CPU backend generates code; the programs' HLO and what they
+  compute are the tests' to check either way.
+- ``pytest_collection_modifyitems``: test files in the order of ``FILE_ORDER`` (longest
+  first, measured), which the 2 xdist workers take in turn (``--no-loadscope-reorder``; xdist
+  would otherwise order files by their number of tests, which put the longest, one-test
+  sharding file last).
 """
 
 import os
 import tempfile
 
-_FLAG = "--xla_backend_optimization_level=0"
-if _FLAG.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
+_FLAGS = ("--xla_backend_optimization_level=0",
+          "--xla_cpu_opt_preset=CPU_OPT_PRESET_FAST_COMPILE",
+          "--xla_llvm_disable_expensive_passes=true")
+for _flag in _FLAGS:
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _flag).strip()
 
 import jax  # noqa: E402 (after XLA_FLAGS)
 
@@ -25,3 +34,17 @@ _CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+# Longest first (seconds of one file's tests, session 13, this 2-core machine, both workers
+# busy); test_train (which compiles the tiny trainer) well before test_notebook, whose kernel
+# then finds the same program in the persistent cache. Files not listed run after these.
+FILE_ORDER = ("test_vision_trainer.py", "test_train.py", "test_baseline.py", "test_sharding.py",
+              "test_point.py", "test_agents.py", "test_ant.py", "test_notebook.py",
+              "test_cpu_linalg.py", "test_vision.py", "test_vqvae.py", "test_buffer.py",
+              "test_curriculum.py", "test_profile_trace.py", "test_graph.py", "test_waypoints.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(FILE_ORDER)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable within a file

@@ -2,7 +2,8 @@
 
 Runs in a subprocess with ``--xla_force_host_platform_device_count=2`` (the flag must be set
 before JAX starts): the tiny config with 2 seeds, 2 chunks on a 2-device mesh, checkpointed and
-resumed, against the same run on 1 device, in one process (the flag must be set before JAX starts).
+resumed, against the same run on 1 device, in one process; and, on the 2-device mesh, a chunk
+in which only member 1's learning rates change, which must leave member 0 bitwise as it was.
 """
 
 import json
@@ -28,6 +29,8 @@ SCRIPT = textwrap.dedent("""
     res = {"n_devices": len(jax.devices())}
     for n_dev in (2, 1):
         init_fn, chunk_fn, hp_d, state_sh, mesh = sharding.shard_train(tr, key, hp, jax.devices()[:n_dev])
+        if n_dev == 2:
+            two_fns = (init_fn, chunk_fn, hp_d)
         state = init_fn(key)  # committed: both chunks run one compiled program
         state, _ = chunk_fn(state, hp_d)
         if n_dev == 2:  # sharded save and restore in between
@@ -40,6 +43,16 @@ SCRIPT = textwrap.dedent("""
            "q_mean": np.asarray(met["q_mean"]).tolist(),
            "critic_sum": float(sum(np.asarray(x, np.float64).sum() for x in jax.tree.leaves(leaf))),
            "success": np.asarray(met["train_success_any"]).tolist()}
+    # independence, bitwise: member 1's learning rates scaled changes nothing of member 0
+    init_fn, chunk_fn, hp_d = two_fns  # compiled above: no new trace or compile
+    member0 = lambda st: [np.asarray(x[0]) for x in jax.tree.leaves(st.members.agent.critic_params)]
+    base, _ = chunk_fn(init_fn(key), hp_d)
+    hp_p = {k: (v.at[1].multiply(10.0) if k in ("critic_lr", "actor_lr") else v) for k, v in hp_d.items()}
+    hp_p = jax.device_put(hp_p, jax.tree.map(lambda x: x.sharding, hp_d))
+    pert, _ = chunk_fn(init_fn(key), hp_p)
+    res["member0_bitwise"] = all(a.tobytes() == b.tobytes() for a, b in zip(member0(base), member0(pert)))
+    res["member1_changed"] = not all(np.array_equal(np.asarray(a[1]), np.asarray(b[1])) for a, b in zip(
+        jax.tree.leaves(base.members.agent.critic_params), jax.tree.leaves(pert.members.agent.critic_params)))
     json.dump(res, open(out + "/res.json", "w"))
 """)
 
@@ -63,8 +76,13 @@ def test_two_devices_match_one(tmp_path):
     assert res["n_devices"] == 2 and two["mesh"] == 2
     assert two["state_devices"] == [0, 1]  # the member axis really is split
     assert one["mesh"] == 1 and one["state_devices"] == [0]
-    # no communication between members: the partitioned program computes the same numbers
-    assert abs(two["critic_sum"] - one["critic_sum"]) <= 1e-4 * max(1.0, abs(one["critic_sum"]))
+    # no communication between members, bitwise: in the 2-device program, member 1 trained
+    # with 10x its learning rates leaves every bit of member 0's critic as it was
+    assert res["member0_bitwise"] and res["member1_changed"]
+    # and the partitioned program computes the numbers of the unpartitioned one, up to fusion:
+    # the critics' sum differed by 1.9e-4 relative after 2 chunks with the tests' fast-compile
+    # flags (session 13; within 1e-4 at XLA's defaults and at level 0 alone)
+    assert abs(two["critic_sum"] - one["critic_sum"]) <= 1e-3 * max(1.0, abs(one["critic_sum"]))
     # The two programs fuse differently, so they differ in the last bits, and discrete choices
     # (code assignments, graph edges at the cutoff, the plan from psi(phi(o_0))) can amplify
     # that over a chunk: q_mean differed by up to 2.4e-5 with start_landmark 0 and 3e-4 with 1

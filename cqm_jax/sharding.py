@@ -50,21 +50,25 @@ def metrics_shardings(abstract_metrics, mesh: Mesh):
         abstract_metrics)
 
 
-def shard_train(trainer, key, hparams, devices=None):
+def shard_train(trainer, key, hparams, devices=None, compiler_options=None):
     """Jitted, sharded ``init`` and ``train_chunk`` plus the placed hyperparameters.
 
     Returns ``(init_fn, chunk_fn, hparams, state_sh, mesh)``: ``init_fn(key)`` builds the state
     already placed by ``state_sh`` (committed, as a restored checkpoint is, so a fresh and a
     resumed state reach ``chunk_fn`` alike: one trace, one compile); ``chunk_fn(state,
-    hparams)`` keeps it so (the state is donated).
+    hparams)`` keeps it so (the state is donated). ``compiler_options``: XLA options for
+    ``chunk_fn`` (``jax.jit``'s, e.g. ``{"xla_backend_optimization_level": 3}``).
     """
+    if compiler_options is not None and not isinstance(compiler_options, dict):
+        raise ValueError(f"compiler_options: must be a dict or None, got {compiler_options!r}")
     mesh = member_mesh(trainer.n_members, devices)
     if mesh.devices.size == 1:  # one device: plain jits, the same program as without sharding
         dev = mesh.devices.flat[0]
         abstract = jax.eval_shape(trainer.init, key)
         state_sh = jax.tree.map(lambda _: jax.sharding.SingleDeviceSharding(dev), abstract)
         return (jax.jit(trainer.init, out_shardings=state_sh),
-                jax.jit(trainer.train_chunk, donate_argnums=0),
+                jax.jit(trainer.train_chunk, donate_argnums=0,
+                        compiler_options=compiler_options),
                 jax.device_put(hparams, dev), state_sh, mesh)
     abstract = jax.eval_shape(trainer.init, key)
     state_sh = state_shardings(abstract, mesh)
@@ -73,5 +77,6 @@ def shard_train(trainer, key, hparams, devices=None):
     met_sh = metrics_shardings(jax.eval_shape(trainer.train_chunk, abstract, hparams)[1], mesh)
     init_fn = jax.jit(trainer.init, out_shardings=state_sh)
     chunk_fn = jax.jit(trainer.train_chunk, in_shardings=(state_sh, hp_sh),
-                       out_shardings=(state_sh, met_sh), donate_argnums=0)
+                       out_shardings=(state_sh, met_sh), donate_argnums=0,
+                       compiler_options=compiler_options)
     return init_fn, chunk_fn, hparams, state_sh, mesh

@@ -24,9 +24,13 @@ from cqm_jax.agents import make_agent
 from cqm_jax.buffer import make_image_buffer
 from cqm_jax.trainer import LandmarkState
 
+from compile_opts import FULL_OPT
 from shared_jit import shared_jit, shared_make_train  # noqa: F401 (the autouse fixture)
 
 CFG = config_lib.load_preset("tiny-viz")
+# The -Viz chunk runs its ray caster ~20x slower at conftest's fast-compile flags (a tiny run's
+# chunk: 53 s instead of 2.3 s, session 12), so this module compiles it at XLA's defaults.
+CHUNK_COMPILER_OPTIONS = FULL_OPT
 IMG = (CFG.image_size, CFG.image_size, 3)
 
 

@@ -91,3 +91,10 @@ def test_two_devices_match_one(tmp_path):
     assert two["q_mean"] == one["q_mean"] or all(
         abs(a - b) < 5e-3 for ra, rb in zip(two["q_mean"], one["q_mean"]) for a, b in zip(ra, rb))
     assert two["success"] == one["success"]
+
+
+def test_bad_compiler_options_name_the_field():
+    from cqm_jax import sharding
+    import pytest
+    with pytest.raises(ValueError, match="compiler_options: must be a dict or None, got 'O3'"):
+        sharding.shard_train(None, None, {}, compiler_options="O3")

@@ -707,16 +707,16 @@ def test_matmul_precision_reaches_every_matmul_of_a_chunk(trainer):
     state = jax.eval_shape(trainer.init, jax.random.key(0))
     hp = {k: jax.numpy.broadcast_to(v, (trainer.n_members,))
           for k, v in hparams_from_config(trainer.cfg).items()}
-    found = {}
+    found, jaxprs = {}, {}
     for name in ("default", "bf16", "tf32"):  # tf32 is only traced here: CPUs cannot run it
         tr = dataclasses.replace(trainer, cfg=trainer.cfg.replace(matmul_precision=name))
-        found[name] = collections.Counter(
-            _dot_precisions(jax.make_jaxpr(tr.train_chunk)(state, hp)))
+        jaxprs[name] = jax.make_jaxpr(tr.train_chunk)(state, hp)
+        found[name] = collections.Counter(_dot_precisions(jaxprs[name]))
     kde = {p for p in found["default"] if "HIGHEST" in p}
     assert kde and sum(found["default"].values()) > 50, found["default"]
     # among the HIGHEST ones, the nearest-code distances: (B, D) x (D, K codes)
     codes = (trainer.cfg.code_dim, trainer.cfg.num_codes)
-    nearest = [e for e in _eqns(jax.make_jaxpr(trainer.train_chunk)(state, hp))
+    nearest = [e for e in _eqns(jaxprs["default"])
                if e.primitive.name == "dot_general" and "HIGHEST" in str(e.params["precision"])
                and tuple(e.invars[1].aval.shape[-2:]) == codes]
     assert nearest, "no HIGHEST nearest-code matmul in the chunk"

@@ -12,6 +12,10 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
+from cqm_jax import sharding
+
 SCRIPT = textwrap.dedent("""
     import json, sys, os
     import jax, numpy as np
@@ -94,7 +98,5 @@ def test_two_devices_match_one(tmp_path):
 
 
 def test_bad_compiler_options_name_the_field():
-    from cqm_jax import sharding
-    import pytest
     with pytest.raises(ValueError, match="compiler_options: must be a dict or None, got 'O3'"):
         sharding.shard_train(None, None, {}, compiler_options="O3")

@@ -62,15 +62,14 @@ def shard_train(trainer, key, hparams, devices=None, compiler_options=None):
     if compiler_options is not None and not isinstance(compiler_options, dict):
         raise ValueError(f"compiler_options: must be a dict or None, got {compiler_options!r}")
     mesh = member_mesh(trainer.n_members, devices)
+    abstract = jax.eval_shape(trainer.init, key)
     if mesh.devices.size == 1:  # one device: plain jits, the same program as without sharding
         dev = mesh.devices.flat[0]
-        abstract = jax.eval_shape(trainer.init, key)
         state_sh = jax.tree.map(lambda _: jax.sharding.SingleDeviceSharding(dev), abstract)
         return (jax.jit(trainer.init, out_shardings=state_sh),
                 jax.jit(trainer.train_chunk, donate_argnums=0,
                         compiler_options=compiler_options),
                 jax.device_put(hparams, dev), state_sh, mesh)
-    abstract = jax.eval_shape(trainer.init, key)
     state_sh = state_shardings(abstract, mesh)
     hp_sh = jax.tree.map(lambda _: member_axis_sharding(mesh), hparams)
     hparams = jax.device_put(hparams, hp_sh)

@@ -9,6 +9,12 @@ and the member mean in black. Also prints a table of the final values and the en
 training after which each member's success reached 0.9 (runs whose ``config.json`` says
 ``eval_at: iteration_start`` evaluated before their row's env steps, so a row measures the agent
 trained on the previous row's steps; older runs evaluated after them).
+
+``--by-group`` (ablation and sweep runs, members labelled ``GROUP/seedN``) draws one line per
+group instead, the mean over its seeds with their range shaded: the distance from the agent to
+the final goal at the end of the evaluation episodes (the paper's Fig. 9 measure) and the
+end-of-episode success, and prints a table per group (the distance averaged over every row and
+over the last 5, success over the last 5, env steps to 0.9 per seed).
 """
 
 from __future__ import annotations
@@ -39,11 +45,73 @@ def load(run_dir: str):
     return cfg, rows
 
 
+GROUP_PANELS = [("final_distance", "agent to final goal, episode end (Fig. 9)"),
+                ("success", "success at episode end")]
+
+
+def groups(labels):
+    """``{group: [member indices]}`` in first-seen order, a label's group being everything before
+    its last ``/`` (``no_graph/seed1`` -> ``no_graph``; a label without ``/`` is its own group)."""
+    out = {}
+    for i, lab in enumerate(labels):
+        out.setdefault(lab.rsplit("/", 1)[0] if "/" in lab else lab, []).append(i)
+    return out
+
+
+def group_table(cfg, rows, last=5):
+    """Per group: mean final distance over all rows and the last ``last`` rows, mean success
+    over the last rows, and each seed's env steps to success 0.9 (None: never)."""
+    labels = cfg["members"]
+    dist = np.array([row["final_distance"] for row in rows], dtype=float)
+    succ = np.array([row["success"] for row in rows], dtype=float)
+    to_09 = steps_to_success(rows, len(labels), 0.9,
+                             eval_at_start=cfg.get("eval_at") == "iteration_start")
+    return {g: {"final_distance_mean": float(dist[:, idx].mean()),
+                "final_distance_last": float(dist[-last:, idx].mean()),
+                "success_last": float(succ[-last:, idx].mean()),
+                "env_steps_to_0.9": [to_09["env_steps_to_success_0.9"][i] for i in idx]}
+            for g, idx in groups(labels).items()}
+
+
+def main_by_group(args):
+    fig, axes = plt.subplots(len(args.runs), len(GROUP_PANELS),
+                             figsize=(4.6 * len(GROUP_PANELS), 3.2 * len(args.runs)), squeeze=False)
+    print("| run | group | final distance, mean of all rows | last 5 rows | success, last 5 rows "
+          "| env steps to 0.9 per seed |\n|---|---|---:|---:|---:|---|")
+    for r, run_dir in enumerate(args.runs):
+        cfg, rows = load(run_dir)
+        steps = np.array([row["env_steps"] for row in rows])
+        for c, (key, title) in enumerate(GROUP_PANELS):
+            ax = axes[r, c]
+            vals = np.array([row[key] for row in rows], dtype=float)
+            for g, idx in groups(cfg["members"]).items():
+                line, = ax.plot(steps, vals[:, idx].mean(1), lw=1.4, label=f"{g} ({len(idx)})")
+                ax.fill_between(steps, vals[:, idx].min(1), vals[:, idx].max(1),
+                                color=line.get_color(), alpha=0.15, lw=0)
+            ax.set_title(f"{cfg['config']['env']}: {title}", fontsize=9)
+            ax.set_xlabel("env steps per member")
+            ax.grid(alpha=0.3)
+        axes[r, 0].legend(fontsize=6)
+        name = os.path.basename(run_dir.rstrip("/"))
+        for g, t in group_table(cfg, rows).items():
+            print(f"| {name} | {g} | {t['final_distance_mean']:.2f} | {t['final_distance_last']:.2f} "
+                  f"| {t['success_last']:.2f} | {', '.join(map(str, t['env_steps_to_0.9']))} |")
+    fig.tight_layout()
+    out = args.out or os.path.join(args.runs[0], "groups.png")
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("runs", nargs="+")
-    ap.add_argument("--out", default=None, help="PNG path (default: <first run>/curves_redrawn.png)")
+    ap.add_argument("--out", default=None, help="PNG path (default: <first run>/curves_redrawn.png, "
+                    "with --by-group <first run>/groups.png)")
+    ap.add_argument("--by-group", action="store_true",
+                    help="one line per member group (GROUP/seedN labels): Fig. 9's distance")
     args = ap.parse_args()
+    if args.by_group:
+        return main_by_group(args)
     fig, axes = plt.subplots(len(args.runs), len(PANELS), figsize=(4.3 * len(PANELS),
                                                                      3.2 * len(args.runs)),
                              squeeze=False)

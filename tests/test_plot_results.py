@@ -1,0 +1,54 @@
+"""benchmarks/plot_results.py's grouped (ablation) view: groups by label, per-group numbers."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+import plot_results  # noqa: E402
+
+
+def test_groups_split_labels_at_the_last_slash():
+    labels = ["full/seed0", "full/seed1", "critic_lr=0.001/no_graph/seed0", "solo",
+              "critic_lr=0.001/no_graph/seed1"]
+    assert plot_results.groups(labels) == {"full": [0, 1], "critic_lr=0.001/no_graph": [2, 4],
+                                           "solo": [3]}
+
+
+def _run(tmp_path):
+    """Two groups of two seeds over 6 evaluation rows; the second group never succeeds."""
+    cfg = {"config": {"env": "PointNMaze"}, "eval_at": "iteration_start",
+           "members": ["full/seed0", "full/seed1", "no_planning/seed0", "no_planning/seed1"]}
+    rows = []
+    for t in range(6):
+        s = [1.0 if t >= 2 else 0.0, 1.0 if t >= 4 else 0.5, 0.0, 0.0]
+        rows.append({"env_steps": 1000 * (t + 1), "success": s, "success_any": s,
+                     "final_distance": [6.0 - t, 5.0 - t / 2, 7.0, 8.0],
+                     "curriculum_goal_distance": [0.0] * 4, "alpha": [0.0] * 4})
+    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return cfg, rows
+
+
+def test_group_table_means_over_seeds_and_rows(tmp_path):
+    cfg, rows = _run(tmp_path)
+    t = plot_results.group_table(cfg, rows, last=2)
+    assert t["full"]["final_distance_mean"] == pytest.approx((21.0 + 22.5) / 12)
+    assert t["full"]["final_distance_last"] == pytest.approx((2.0 + 1.0 + 3.0 + 2.5) / 4)
+    assert t["full"]["success_last"] == 1.0
+    # iteration-start evaluations credit the previous row's env steps
+    assert t["full"]["env_steps_to_0.9"] == [2000, 4000]
+    assert t["no_planning"] == {"final_distance_mean": 7.5, "final_distance_last": 7.5,
+                                "success_last": 0.0, "env_steps_to_0.9": [None, None]}
+
+
+def test_by_group_command_draws_and_prints_every_group(tmp_path):
+    _run(tmp_path)
+    out = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "plot_results.py"),
+                          str(tmp_path), "--by-group"], capture_output=True, text=True, check=True)
+    assert "| full |" in out.stdout and "| no_planning |" in out.stdout
+    assert (tmp_path / "groups.png").stat().st_size > 0

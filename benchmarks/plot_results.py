@@ -73,31 +73,61 @@ def group_table(cfg, rows, last=5):
             for g, idx in groups(labels).items()}
 
 
-def main_by_group(args):
-    fig, axes = plt.subplots(len(args.runs), len(GROUP_PANELS),
-                             figsize=(4.6 * len(GROUP_PANELS), 3.2 * len(args.runs)), squeeze=False)
-    print("| run | group | final distance, mean of all rows | last 5 rows | success, last 5 rows "
-          "| env steps to 0.9 per seed |\n|---|---|---:|---:|---:|---|")
-    for r, run_dir in enumerate(args.runs):
+def member_lines(ax, steps, vals, labels):
+    for i, lab in enumerate(labels):
+        ax.plot(steps, vals[:, i], lw=0.9, alpha=0.7, label=lab)
+    ax.plot(steps, vals.mean(1), color="k", lw=1.8, label="mean")
+
+
+def group_lines(ax, steps, vals, labels):
+    for g, idx in groups(labels).items():
+        line, = ax.plot(steps, vals[:, idx].mean(1), lw=1.4, label=f"{g} ({len(idx)})")
+        ax.fill_between(steps, vals[:, idx].min(1), vals[:, idx].max(1),
+                        color=line.get_color(), alpha=0.15, lw=0)
+
+
+def member_rows(name, cfg, rows):
+    labels = cfg["members"]
+    succ = np.array([row["success_any"] for row in rows], dtype=float)
+    to_09 = steps_to_success(rows, len(labels), 0.9,
+                             eval_at_start=cfg.get("eval_at") == "iteration_start")
+    for i, lab in enumerate(labels):
+        print(f"| {name} | {lab} | {succ[-1, i]:.2f} | {to_09['env_steps_to_success_0.9'][i]} |")
+
+
+def group_rows(name, cfg, rows):
+    for g, t in group_table(cfg, rows).items():
+        print(f"| {name} | {g} | {t['final_distance_mean']:.2f} | {t['final_distance_last']:.2f} "
+              f"| {t['success_last']:.2f} | {', '.join(map(str, t['env_steps_to_0.9']))} |")
+
+
+VIEWS = {  # name -> panels, panel width, table header, lines, table rows, default PNG name
+    "members": (PANELS, 4.3, "| run | member | final success | env steps to 0.9 |\n|---|---|---:|---:|",
+                member_lines, member_rows, "curves_redrawn.png"),
+    "groups": (GROUP_PANELS, 4.6, "| run | group | final distance, mean of all rows | last 5 rows "
+               "| success, last 5 rows | env steps to 0.9 per seed |\n|---|---|---:|---:|---:|---|",
+               group_lines, group_rows, "groups.png"),
+}
+
+
+def draw(runs, view, out=None):
+    panels, width, header, lines, table, default = VIEWS[view]
+    fig, axes = plt.subplots(len(runs), len(panels), figsize=(width * len(panels), 3.2 * len(runs)),
+                             squeeze=False)
+    print(header)
+    for r, run_dir in enumerate(runs):
         cfg, rows = load(run_dir)
         steps = np.array([row["env_steps"] for row in rows])
-        for c, (key, title) in enumerate(GROUP_PANELS):
+        for c, (key, title) in enumerate(panels):
             ax = axes[r, c]
-            vals = np.array([row[key] for row in rows], dtype=float)
-            for g, idx in groups(cfg["members"]).items():
-                line, = ax.plot(steps, vals[:, idx].mean(1), lw=1.4, label=f"{g} ({len(idx)})")
-                ax.fill_between(steps, vals[:, idx].min(1), vals[:, idx].max(1),
-                                color=line.get_color(), alpha=0.15, lw=0)
+            lines(ax, steps, np.array([row[key] for row in rows], dtype=float), cfg["members"])
             ax.set_title(f"{cfg['config']['env']}: {title}", fontsize=9)
             ax.set_xlabel("env steps per member")
             ax.grid(alpha=0.3)
         axes[r, 0].legend(fontsize=6)
-        name = os.path.basename(run_dir.rstrip("/"))
-        for g, t in group_table(cfg, rows).items():
-            print(f"| {name} | {g} | {t['final_distance_mean']:.2f} | {t['final_distance_last']:.2f} "
-                  f"| {t['success_last']:.2f} | {', '.join(map(str, t['env_steps_to_0.9']))} |")
+        table(os.path.basename(run_dir.rstrip("/")), cfg, rows)
     fig.tight_layout()
-    out = args.out or os.path.join(args.runs[0], "groups.png")
+    out = out or os.path.join(runs[0], default)
     fig.savefig(out, dpi=110)
     print(f"wrote {out}")
 
@@ -110,36 +140,7 @@ def main():
     ap.add_argument("--by-group", action="store_true",
                     help="one line per member group (GROUP/seedN labels): Fig. 9's distance")
     args = ap.parse_args()
-    if args.by_group:
-        return main_by_group(args)
-    fig, axes = plt.subplots(len(args.runs), len(PANELS), figsize=(4.3 * len(PANELS),
-                                                                     3.2 * len(args.runs)),
-                             squeeze=False)
-    print("| run | member | final success | env steps to 0.9 |\n|---|---|---:|---:|")
-    for r, run_dir in enumerate(args.runs):
-        cfg, rows = load(run_dir)
-        steps = np.array([row["env_steps"] for row in rows])
-        labels = cfg["members"]
-        for c, (key, title) in enumerate(PANELS):
-            ax = axes[r, c]
-            vals = np.array([row[key] for row in rows], dtype=float)
-            for i, lab in enumerate(labels):
-                ax.plot(steps, vals[:, i], lw=0.9, alpha=0.7, label=lab)
-            ax.plot(steps, vals.mean(1), color="k", lw=1.8, label="mean")
-            ax.set_title(f"{cfg['config']['env']}: {title}", fontsize=9)
-            ax.set_xlabel("env steps per member")
-            ax.grid(alpha=0.3)
-        axes[r, 0].legend(fontsize=6)
-        succ = np.array([row["success_any"] for row in rows], dtype=float)
-        to_09 = steps_to_success(rows, len(labels), 0.9,
-                                 eval_at_start=cfg.get("eval_at") == "iteration_start")
-        for i, lab in enumerate(labels):
-            print(f"| {os.path.basename(run_dir.rstrip('/'))} | {lab} | {succ[-1, i]:.2f} | "
-                  f"{to_09['env_steps_to_success_0.9'][i]} |")
-    fig.tight_layout()
-    out = args.out or os.path.join(args.runs[0], "curves_redrawn.png")
-    fig.savefig(out, dpi=110)
-    print(f"wrote {out}")
+    draw(args.runs, "groups" if args.by_group else "members", args.out)
 
 
 if __name__ == "__main__":

@@ -45,6 +45,13 @@ def load(run_dir: str):
     return cfg, rows
 
 
+def steps_to_09(cfg, rows):
+    """Each member's env steps to success 0.9 (``steps_to_success``, crediting an
+    ``iteration_start`` evaluation to the previous row's steps)."""
+    return steps_to_success(rows, len(cfg["members"]), 0.9,
+                            eval_at_start=cfg.get("eval_at") == "iteration_start")
+
+
 GROUP_PANELS = [("final_distance", "agent to final goal, episode end (Fig. 9)"),
                 ("success", "success at episode end")]
 
@@ -54,7 +61,7 @@ def groups(labels):
     its last ``/`` (``no_graph/seed1`` -> ``no_graph``; a label without ``/`` is its own group)."""
     out = {}
     for i, lab in enumerate(labels):
-        out.setdefault(lab.rsplit("/", 1)[0] if "/" in lab else lab, []).append(i)
+        out.setdefault(lab.rsplit("/", 1)[0], []).append(i)
     return out
 
 
@@ -64,8 +71,7 @@ def group_table(cfg, rows, last=5):
     labels = cfg["members"]
     dist = np.array([row["final_distance"] for row in rows], dtype=float)
     succ = np.array([row["success"] for row in rows], dtype=float)
-    to_09 = steps_to_success(rows, len(labels), 0.9,
-                             eval_at_start=cfg.get("eval_at") == "iteration_start")
+    to_09 = steps_to_09(cfg, rows)
     return {g: {"final_distance_mean": float(dist[:, idx].mean()),
                 "final_distance_last": float(dist[-last:, idx].mean()),
                 "success_last": float(succ[-last:, idx].mean()),
@@ -89,8 +95,7 @@ def group_lines(ax, steps, vals, labels):
 def member_rows(name, cfg, rows):
     labels = cfg["members"]
     succ = np.array([row["success_any"] for row in rows], dtype=float)
-    to_09 = steps_to_success(rows, len(labels), 0.9,
-                             eval_at_start=cfg.get("eval_at") == "iteration_start")
+    to_09 = steps_to_09(cfg, rows)
     for i, lab in enumerate(labels):
         print(f"| {name} | {lab} | {succ[-1, i]:.2f} | {to_09['env_steps_to_success_0.9'][i]} |")
 

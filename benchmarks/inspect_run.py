@@ -13,6 +13,12 @@ table. State envs: a node's x-y is its observation's first two entries; image en
 the graph is over the landmark images' embeddings and a node's x-y is that of the stored
 landmark's state (the plan's waypoints likewise, then the final goal's state).
 
+Graph structure (every env, ``graph_structure``): the directed edges, the share of them under
+the cutoff (the others come from the build rule's nearest-neighbour clause), the median edge
+TemporalDist, and the strongly connected components with the sinks among them (components no
+edge leaves): a graph whose edges all come from the nearest-neighbour clause falls apart into
+one-way chains that end in sinks, and nodes past a sink are unreachable from the start.
+
 Critic calibration (state envs): probe observations at the cell centres of a shortest path
 from the start cell to the first goal cell (``maze.shortest_cell_path``; cell k lies
 ``k * scale`` along it), each the start observation with its x-y moved there (heading and
@@ -44,6 +50,36 @@ def path_probes_xy(spec):
     cells = maze_lib.shortest_cell_path(spec)[1:]
     xy = np.array([spec.cell_center(i, j) for i, j in cells], np.float32).reshape(-1, 2)
     return xy, spec.scale * np.arange(1, len(cells) + 1, dtype=np.float32)
+
+
+def graph_structure(edge_dist, geodesic, node_mask, cutoff: float) -> dict:
+    """How a member's landmark graph hangs together, from its directed edges (finite
+    ``edge_dist[i, j]``: edge i -> j and its TemporalDist) and all-pairs ``geodesic`` (N, N):
+    edge count, the share of edges under ``cutoff`` (the rest come from the build rule's
+    nearest-neighbour clause, ``d < 1.2 * min_k d(i -> k)``), the median edge TemporalDist,
+    the strongly connected components (nodes that reach each other), the largest one, and the
+    sinks (components no edge leaves). NumPy arrays in, plain numbers out."""
+    mask = np.asarray(node_mask, bool)
+    ed = np.where(mask[:, None] & mask[None], np.asarray(edge_dist, float), np.inf)
+    np.fill_diagonal(ed, np.inf)
+    reach = np.isfinite(np.asarray(geodesic, float)) & mask[:, None] & mask[None]
+    np.fill_diagonal(reach, mask)
+    comp = np.full(mask.shape[0], -1)
+    for i in np.nonzero(mask)[0]:
+        if comp[i] < 0:
+            comp[reach[i] & reach[:, i] & (comp < 0)] = comp.max() + 1
+    n_comp = int(comp.max() + 1)
+    edges = np.isfinite(ed)
+    leaves = np.zeros(n_comp, bool)
+    src, dst = np.nonzero(edges)
+    leaves[comp[src][comp[src] != comp[dst]]] = True
+    d = ed[edges]
+    return {"edges": int(edges.sum()),
+            "edges_under_cutoff": float(np.mean(d < cutoff)) if d.size else float("nan"),
+            "median_edge_d": float(np.median(d)) if d.size else float("nan"),
+            "components": n_comp,
+            "largest_component": int(np.bincount(comp[mask]).max()) if mask.any() else 0,
+            "sink_components": int(np.sum(~leaves))}
 
 
 def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
@@ -95,6 +131,7 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     plan = graph_lib.plan_path(graph, gstart, goal, dist, cfg.max_waypoints, hp["planning"])
     return {"nodes_xy": env.xy(node_states), "node_mask": g.node_mask, "d_start": d_start,
             "eta": eta, "pick_share": share, "edge_count": jnp.sum(jnp.isfinite(g.edge_dist), 1),
+            "edge_dist": g.edge_dist, "geodesic": g.geodesic,
             "plan_xy": env.xy(waypoint_states(plan)), "plan_count": plan.count,
             "plan_reachable": plan.reachable, "plan_length": plan.geodesic_length,
             "d_direct_start_final": dist(gstart, goal), "alpha": m.alpha, "kl": m.kl,
@@ -151,6 +188,8 @@ def main():
                      "plan_reachable": bool(out["plan_reachable"][i]),
                      "plan_waypoints": int(out["plan_count"][i]),
                      "alpha": float(out["alpha"][i]), "kl": float(out["kl"][i]),
+                     **graph_structure(out["edge_dist"][i], out["geodesic"][i], mask,
+                                       float(np.asarray(hp["cutoff"])[i])),
                      "probe_path_length": probe_len,
                      "probe_d": [round(float(v), 2) for v in out["probe_d"][i]],
                      "probe_d_landmark_start": [round(float(v), 2)
@@ -199,6 +238,11 @@ def main():
               f"{row['max_geodesic']:6.1f} {row['nearest_node_to_final']:10.2f} "
               f"{row['picks_dist_to_final']:14.2f} {str(row['plan_reachable']):>7} "
               f"{row['plan_waypoints']:3d} {row['alpha']:.3f} {row['kl']:.1f}")
+    print(f"{'member':>28} edges under_cutoff median_edge_d components largest sinks")
+    for row in rows:
+        print(f"{row['member']:>28} {row['edges']:5d} {row['edges_under_cutoff']:12.2f} "
+              f"{row['median_edge_d']:13.1f} {row['components']:10d} "
+              f"{row['largest_component']:7d} {row['sink_components']:5d}")
     if probe_len:
         print("TemporalDist(start -> path cell) against path length "
               + " ".join(f"{v:g}" for v in probe_len))

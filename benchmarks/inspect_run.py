@@ -82,6 +82,35 @@ def graph_structure(edge_dist, geodesic, node_mask, cutoff: float) -> dict:
             "sink_components": int(np.sum(~leaves))}
 
 
+def recut_member(trainer, m, hp, key, cutoffs):
+    """State envs: the member's graph rebuilt on its own nodes and critic with each of
+    ``cutoffs`` (build_graph's rule, FPS rerun on the nodes, so at the run's own cutoff it can
+    differ from the stored graph by a few edges); per cutoff the nodes reachable from the
+    graph's start, whether the plan to the first final goal reaches it, its geodesic length,
+    and the directed edges with their TemporalDist (for ``graph_structure``)."""
+    import jax
+    import jax.numpy as jnp
+
+    from cqm_jax import graph as graph_lib
+
+    env, agent, g = trainer.env, trainer.agent, m.graph
+    start, goal = env.reset(key).obs, jnp.asarray(env.final_goals[0], jnp.float32)
+    gstart = trainer.graph_start(m, hp, start)
+    dist = lambda a, b: agent.temporal_distance(m.agent, a, b)
+    pairwise = lambda a, b: agent.pairwise_temporal_distance(m.agent, a, b)
+
+    def one(cut):
+        gc = graph_lib.build_graph(g.nodes, g.node_mask, pairwise, trainer.max_nodes, cut,
+                                   cand_codes=g.node_code)
+        d = graph_lib.geodesic_from_start(gc, gstart, dist, 1.0)
+        plan = graph_lib.plan_path(gc, gstart, goal, dist, trainer.cfg.max_waypoints, 1.0)
+        return {"reach": jnp.sum(jnp.isfinite(d) & gc.node_mask), "node_mask": gc.node_mask,
+                "plan_reachable": plan.reachable, "plan_length": plan.geodesic_length,
+                "edge_dist": gc.edge_dist, "geodesic": gc.geodesic}
+
+    return jax.lax.map(one, jnp.asarray(cutoffs, jnp.float32))
+
+
 def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     """What Eq. 5 and the planner see for one member from a fresh start. State envs: on the
     graph of observations, to the first final goal, and TemporalDist(start -> probe) for the
@@ -143,7 +172,17 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("run_dir")
     ap.add_argument("--out", default=None, help="folder for diag.npz / diag.png (default run_dir)")
+    ap.add_argument("--recut", default="", metavar="C1,C2,...",
+                    help="state envs: also rebuild every member's graph on its own nodes and "
+                         "critic with these edge cutoffs and tabulate reach and plans "
+                         "(diag.json 'recut')")
     args = ap.parse_args()
+    try:
+        cutoffs = [float(v) for v in args.recut.split(",") if v.strip()]
+    except ValueError:
+        ap.error(f"--recut: comma-separated positive numbers, got {args.recut!r}")
+    if any(not c > 0 for c in cutoffs):
+        ap.error(f"--recut: cutoffs must be positive, got {args.recut!r}")
 
     import jax
 
@@ -159,6 +198,8 @@ def main():
     key = jax.random.key(cfg.seed)
     state, prog = ckpt.restore(os.path.join(args.run_dir, "checkpoints"),
                                jax.eval_shape(trainer.init, key))
+    if cutoffs and trainer.image:
+        ap.error(f"--recut: state envs only (the graph of {cfg.env} is over image embeddings)")
     probe_xy, probe_len = (np.zeros((0, 2), np.float32), np.zeros((0,), np.float32)) \
         if trainer.image else path_probes_xy(env.spec)
     f = jax.jit(jax.vmap(lambda m, h: inspect_member(trainer, m, h, jax.random.PRNGKey(7),
@@ -194,9 +235,22 @@ def main():
                      "probe_d": [round(float(v), 2) for v in out["probe_d"][i]],
                      "probe_d_landmark_start": [round(float(v), 2)
                                                 for v in out["probe_d_landmark_start"][i]]})
+    recut = []
+    if cutoffs:
+        fr = jax.jit(jax.vmap(lambda m, h: recut_member(trainer, m, h, jax.random.PRNGKey(7),
+                                                         cutoffs)))
+        with trainer.precision():
+            rc = {k: np.asarray(v) for k, v in jax.device_get(fr(state.members, hp)).items()}
+        for i, lab in enumerate(labels):
+            for j, c in enumerate(cutoffs):
+                recut.append({"member": lab, "cutoff": c, "reachable": int(rc["reach"][i, j]),
+                              "plan_reachable": bool(rc["plan_reachable"][i, j]),
+                              "plan_length": float(rc["plan_length"][i, j]),
+                              **graph_structure(rc["edge_dist"][i, j], rc["geodesic"][i, j],
+                                                rc["node_mask"][i, j], c)})
     with open(os.path.join(out_dir, "diag.json"), "w") as fh:
-        json.dump({"env_steps": int(state.env_steps), "chunk": prog.get("chunk"), "rows": rows},
-                  fh, indent=1)
+        json.dump({"env_steps": int(state.env_steps), "chunk": prog.get("chunk"), "rows": rows,
+                   **({"recut": recut} if recut else {})}, fh, indent=1)
 
     import matplotlib
     matplotlib.use("Agg")
@@ -252,6 +306,14 @@ def main():
         for row in rows:
             print(f"{row['member']:>28} "
                   + " ".join(f"{v:5.1f}" for v in row["probe_d_landmark_start"]))
+    if recut:
+        print("the graphs rebuilt on the same nodes and critics with other cutoffs")
+        print(f"{'member':>28} cutoff reach plan_ok plan_len edges under_cutoff components sinks")
+        for row in recut:
+            print(f"{row['member']:>28} {row['cutoff']:6g} {row['reachable']:5d} "
+                  f"{str(row['plan_reachable']):>7} {row['plan_length']:8.1f} {row['edges']:5d} "
+                  f"{row['edges_under_cutoff']:12.2f} {row['components']:10d} "
+                  f"{row['sink_components']:5d}")
 
 
 if __name__ == "__main__":

@@ -41,3 +41,12 @@ def test_graph_structure_of_a_strongly_connected_graph():
     out = inspect_run.graph_structure(ed, _floyd(ed), np.ones(3, bool), cutoff=0.5)
     assert (out["components"], out["largest_component"], out["sink_components"]) == (1, 3, 1)
     assert out["edges_under_cutoff"] == 0.0
+
+
+def test_recut_values_are_checked_before_anything_loads(tmp_path):
+    import subprocess
+    for bad in ("7,abc", "7,-3"):
+        r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "inspect_run.py"),
+                            str(tmp_path / "no_run"), "--recut", bad],
+                           capture_output=True, text=True)
+        assert r.returncode == 2 and "--recut" in r.stderr and bad in r.stderr, r.stderr

@@ -82,6 +82,16 @@ def graph_structure(edge_dist, geodesic, node_mask, cutoff: float) -> dict:
             "sink_components": int(np.sum(~leaves))}
 
 
+def state_endpoints(trainer, m, key):
+    """State envs: a fresh start observation, the first final goal, and the member's
+    TemporalDist (what ``inspect_member`` and ``recut_member`` plan between)."""
+    import jax.numpy as jnp
+
+    start = trainer.env.reset(key).obs
+    goal = jnp.asarray(trainer.env.final_goals[0], jnp.float32)
+    return start, goal, lambda a, b: trainer.agent.temporal_distance(m.agent, a, b)
+
+
 def recut_member(trainer, m, hp, key, cutoffs):
     """State envs: the member's graph rebuilt on its own nodes and critic with each of
     ``cutoffs`` (build_graph's rule, FPS rerun on the nodes, so at the run's own cutoff it can
@@ -93,11 +103,10 @@ def recut_member(trainer, m, hp, key, cutoffs):
 
     from cqm_jax import graph as graph_lib
 
-    env, agent, g = trainer.env, trainer.agent, m.graph
-    start, goal = env.reset(key).obs, jnp.asarray(env.final_goals[0], jnp.float32)
+    g = m.graph
+    start, goal, dist = state_endpoints(trainer, m, key)
     gstart = trainer.graph_start(m, hp, start)
-    dist = lambda a, b: agent.temporal_distance(m.agent, a, b)
-    pairwise = lambda a, b: agent.pairwise_temporal_distance(m.agent, a, b)
+    pairwise = lambda a, b: trainer.agent.pairwise_temporal_distance(m.agent, a, b)
 
     def one(cut):
         gc = graph_lib.build_graph(g.nodes, g.node_mask, pairwise, trainer.max_nodes, cut,
@@ -135,8 +144,8 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
             (plan.node_idx >= 0)[:, None], node_states[jnp.maximum(plan.node_idx, 0)],
             s0.goal_state[None])
     else:
-        graph, dist = g, lambda a, b: agent.temporal_distance(m.agent, a, b)
-        start, goal = env.reset(key).obs, jnp.asarray(env.final_goals[0], jnp.float32)
+        graph = g
+        start, goal, dist = state_endpoints(trainer, m, key)
         node_states = g.nodes
         waypoint_states = lambda plan: plan.waypoints
         probe_xy = jnp.asarray(probe_xy)
@@ -195,11 +204,11 @@ def main():
     labels, hp = members_of(cfg, sweeps, ablations)
     env = make_env(cfg)  # image side and horizon overrides of the config
     trainer = make_train(cfg, env, n_members=len(labels))
+    if cutoffs and trainer.image:
+        ap.error(f"--recut: state envs only (the graph of {cfg.env} is over image embeddings)")
     key = jax.random.key(cfg.seed)
     state, prog = ckpt.restore(os.path.join(args.run_dir, "checkpoints"),
                                jax.eval_shape(trainer.init, key))
-    if cutoffs and trainer.image:
-        ap.error(f"--recut: state envs only (the graph of {cfg.env} is over image embeddings)")
     probe_xy, probe_len = (np.zeros((0, 2), np.float32), np.zeros((0,), np.float32)) \
         if trainer.image else path_probes_xy(env.spec)
     f = jax.jit(jax.vmap(lambda m, h: inspect_member(trainer, m, h, jax.random.PRNGKey(7),

@@ -5,17 +5,15 @@ import sys
 
 import numpy as np
 
+from cqm_jax.graph import floyd_warshall
+
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 import inspect_run  # noqa: E402
 
 
 def _floyd(ed):
-    g = ed.copy()
-    np.fill_diagonal(g, 0.0)
-    for k in range(len(g)):
-        g = np.minimum(g, g[:, k:k + 1] + g[k:k + 1])
-    return g
+    return np.asarray(floyd_warshall(np.asarray(ed, np.float32))[0])
 
 
 def test_graph_structure_finds_components_and_sinks():

@@ -3,7 +3,9 @@
 The host only loops over compiled chunks (``Trainer.train_chunk``, a ``lax.scan`` over
 iterations): after each it logs metrics (JSONL + TensorBoard), updates the progress bar, redraws
 the plots and checkpoints every ``--checkpoint-every`` chunks and on Ctrl-C. ``--resume RUN_DIR``
-continues from the last checkpoint exactly (the resolved config is read from the run dir).
+continues from the last checkpoint exactly (the resolved config is read from the run dir);
+with ``--env-steps N`` it also extends the run's budget to N env steps per member (the only
+config field a resume may change: it sets only the chunk count, not the compiled program).
 
 Members are ablation groups x sweep points x seeds: ``--sweep NAME=V1,V2`` vmaps a traced
 hyperparameter, ``--ablations`` adds the paper's four ablations (Fig. 9) next to the full
@@ -105,7 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help=f"a configs/*.yaml name or a YAML path; presets: {config_lib.preset_names()}")
     ap.add_argument("--run-dir", default=None, help="output directory (default runs/<env>-<time>)")
     ap.add_argument("--resume", default=None, metavar="RUN_DIR",
-                    help="continue the run in RUN_DIR from its last checkpoint")
+                    help="continue the run in RUN_DIR from its last checkpoint (its config.json "
+                         "fixes the config; only --env-steps may be given, to extend the run)")
     ap.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
                     help=f"vmap a traced hyperparameter over values; one of {list(TRACED)}")
     ap.add_argument("--ablations", action="store_true",
@@ -199,6 +202,45 @@ def load_run_config(run_dir: str):
     cfg = config_lib.from_dict(saved["config"])
     sweeps = {k: list(v) for k, v in saved["sweeps"].items()}
     return cfg, sweeps, bool(saved.get("ablations", False))
+
+
+def resume_config(args, ap_defaults: dict):
+    """(config, sweeps, ablations) to resume ``args.resume`` with: the run's own, and a larger
+    ``--env-steps`` if given (written back to its config.json, so a later resume keeps it).
+    Any other config flag, ``--preset``, ``--sweep``, ``--ablations`` or ``--run-dir`` would be
+    silently ignored, so it is refused (ValueError naming it), as is an ``--env-steps`` below
+    what the run's last checkpoint already holds."""
+    run_dir = args.resume
+    if not os.path.exists(os.path.join(run_dir, "config.json")):
+        raise ValueError(f"--resume: {run_dir!r} has no config.json (not a run directory)")
+    cfg, sweeps, ablations = load_run_config(run_dir)
+    given = [f"--{f.name.replace('_', '-')}" for f in dataclasses.fields(Config)
+             if f.name != "env_steps" and getattr(args, f.name) is not None]
+    given += [f"--{k.replace('_', '-')}" for k in ("preset", "sweep", "ablations", "run_dir")
+              if getattr(args, k) != ap_defaults[k]]
+    if given:
+        raise ValueError(f"--resume: the run's config.json fixes its config; only --env-steps "
+                         f"may be given with --resume, got {', '.join(given)}")
+    if args.env_steps is not None and args.env_steps != cfg.env_steps:
+        new = config_lib.from_dict({"env_steps": args.env_steps}, cfg)
+        horizon = make_env(new).horizon
+        config_lib.validate(new, horizon)
+        step = ckpt.latest_step(os.path.join(run_dir, "checkpoints")) or 0
+        sizes = config_lib.derived(new, horizon)
+        done = step * new.iters_per_chunk * sizes["steps_per_iter"]
+        if new.env_steps < done:
+            raise ValueError(f"env_steps: the run's last checkpoint already holds {done:,} env "
+                             f"steps per member (chunk {step}); --env-steps must be at least "
+                             f"that, got {new.env_steps!r}")
+        path = os.path.join(run_dir, "config.json")
+        with open(path) as f:
+            saved = json.load(f)
+        saved["config"]["env_steps"] = new.env_steps
+        ckpt.write_json_atomic(path, saved)
+        print(f"[cqm] resume: env_steps {cfg.env_steps:,} -> {new.env_steps:,} per member "
+              f"(config.json updated)", flush=True)
+        cfg = new
+    return cfg, sweeps, ablations
 
 
 def resolve_config(args) -> Config:
@@ -511,13 +553,15 @@ def use_compile_cache(path: str | None) -> str | None:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    ap = build_parser()
+    args = ap.parse_args(argv)
     try:
         cache = use_compile_cache(args.compile_cache)
         if cache:
             print(f"[cqm] compilation cache: {cache} (--compile-cache off: none)", flush=True)
         if args.resume:
-            cfg, sweeps, ablations = load_run_config(args.resume)
+            cfg, sweeps, ablations = resume_config(
+                args, {k: ap.get_default(k) for k in ("preset", "sweep", "ablations", "run_dir")})
             run_dir = args.resume
         else:
             cfg = resolve_config(args)

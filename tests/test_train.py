@@ -852,6 +852,42 @@ def run_copy(tmp_path, run_a):
     return dst
 
 
+def test_resume_extends_the_budget_with_env_steps(run_copy, run_a, restore, capsys):
+    """``--resume DIR --env-steps N``: a run whose one-chunk budget is spent goes on to N env
+    steps and ends exactly where the run made with N from the start ends (``run_a``);
+    config.json keeps the new budget. Other config flags, or fewer env steps than the
+    checkpoint holds, are refused before anything is restored."""
+    per_chunk = CFG.iters_per_chunk * config_lib.derived(CFG, envs_mjx.make(CFG.env).horizon)[
+        "steps_per_iter"]
+    assert CFG.env_steps == 2 * per_chunk  # the reference is two chunks
+    shutil.rmtree(os.path.join(run_copy, "checkpoints", "2"))  # a run that ended at chunk 1
+    with open(os.path.join(run_copy, "config.json")) as f:
+        saved = json.load(f)
+    saved["config"]["env_steps"] = per_chunk
+    ckpt.write_json_atomic(os.path.join(run_copy, "config.json"), saved)
+    ap = train.build_parser()
+    defaults = {k: ap.get_default(k) for k in ("preset", "sweep", "ablations", "run_dir")}
+    args = lambda *extra: ap.parse_args(["--resume", run_copy, *extra])
+
+    with pytest.raises(ValueError, match=r"only --env-steps .* got --cutoff, --sweep"):
+        train.resume_config(args("--cutoff", "9", "--sweep", "critic_lr=1e-3"), defaults)
+    with pytest.raises(ValueError, match=rf"env_steps: .* already holds {per_chunk:,} env steps"
+                                         r".* got 1\b"):
+        train.resume_config(args("--env-steps", "1"), defaults)
+    with pytest.raises(ValueError, match=r"env_steps: must be"):
+        train.resume_config(args("--env-steps", "-5"), defaults)
+    assert train.resume_config(args(), defaults)[0].env_steps == per_chunk  # unchanged
+    cfg, sweeps, ablations = train.resume_config(args("--env-steps", str(CFG.env_steps)), defaults)
+    assert (cfg, sweeps, ablations) == (CFG, {}, False)
+    assert f"env_steps {per_chunk:,} -> {CFG.env_steps:,}" in capsys.readouterr().out
+    assert train.load_run_config(run_copy)[0] == CFG  # written back
+
+    summary = train.run(cfg, run_copy, sweeps, resume=True, progress_bar=False)
+    assert summary["chunks_done"] == 1 and summary["env_steps"] == run_a[1]["env_steps"]
+    assert metrics_lines(run_copy) == metrics_lines(run_a[0])
+    assert_same_state(restore(run_copy)[0], restore(run_a[0])[0])
+
+
 def test_mismatched_checkpoint_refused_by_run(run_copy):
     """Resuming with a config of another shape (3 seeds, the checkpoint has 2) is refused."""
     with pytest.raises(ckpt.CheckpointError, match=r"resume: .* has shape \(2,.*\(3,") as err:

@@ -13,13 +13,17 @@ from envs_mjx import maze as maze_lib  # noqa: E402
 
 
 def plot_curves(rows: list[dict], labels: list[str], path: str) -> None:
-    """Success, curriculum-goal distance and alpha against env steps, one line per member."""
+    """Success, curriculum-goal distance, alpha, graph size and (rows that have it) the share
+    of evaluation episodes whose final goal the graph plan reaches, against env steps, one
+    line per member."""
     if not rows:
         return
     steps = np.array([r["env_steps"] for r in rows])
     panels = [("success_any", "success rate (final goal)"),
               ("curriculum_goal_distance", "curriculum goal to final goal (x-y)"),
               ("alpha", "alpha (Eq. 6)"), ("graph_nodes", "graph nodes")]
+    if all("eval_goal_reachable" in r for r in rows):  # runs before session 17 lack it
+        panels.append(("eval_goal_reachable", "final goal reachable on the graph"))
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.3))
     for ax, (key, title) in zip(axes, panels):
         vals = np.array([r[key] for r in rows], dtype=float)  # (n_rows, n_members)

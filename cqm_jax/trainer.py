@@ -652,6 +652,11 @@ class Trainer:
                    "curriculum_goal_distance": jnp.mean(to_final),
                    "final_goal_share": jnp.mean(is_final.astype(jnp.float32)),
                    "waypoints": jnp.mean(plan.count.astype(jnp.float32)),
+                   # shares of this iteration's episodes whose goal the graph plan reaches
+                   # (not a fallback route to the node nearest it): the curriculum goals, and
+                   # the evaluation's final goals; a fragmented graph shows as the latter < 1
+                   "goal_reachable": jnp.mean(plan.reachable.astype(jnp.float32)),
+                   "eval_goal_reachable": jnp.mean(plan_both.reachable[n:].astype(jnp.float32)),
                    "random_phase": random_phase.astype(jnp.float32)}
         return m, metrics
 

@@ -130,6 +130,9 @@ def test_tiny_run_end_to_end(run_a, env):
     assert all(math.isfinite(x) for x in rows[-1]["kl"])
     for k in ("success_any", "alpha", "critic_loss", "vq_loss", "graph_critic_loss"):
         assert k in rows[0]
+    for k in ("goal_reachable", "eval_goal_reachable"):  # shares of num_envs episodes
+        assert all(x in [i / CFG.num_envs for i in range(CFG.num_envs + 1)]
+                   for r in rows for x in r[k]), k
 
     with open(os.path.join(run_dir, "config.json")) as f:
         saved = json.load(f)

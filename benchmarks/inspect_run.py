@@ -28,6 +28,13 @@ turning), and a critic that reads much less is optimistic. ``probe_d_landmark_st
 same with the start replaced by psi(phi(o_0)), its decoded code, in start and probes: where the
 two differ, the start's reset velocities (off the graph critic's training pairs) move the
 reading. For image envs the probes are empty.
+
+Critic against its own data (every env, ``buffer_pairs``): TemporalDist(o_t -> o_{t+k}) for
+pairs k steps apart in the member's last 64 RL-buffer episodes, the pairs HER relabels the
+graph critic on (goal = an achieved observation); the median of 512 pairs per k. The episode
+did get from o_t to o_{t+k} in k steps, so a critic that reads well above k is pessimistic on
+its own training pairs (a reading below k can be right: the goal counts as reached within the
+env's radius, and a better policy takes a shorter way).
 """
 
 from __future__ import annotations
@@ -50,6 +57,24 @@ def path_probes_xy(spec):
     cells = maze_lib.shortest_cell_path(spec)[1:]
     xy = np.array([spec.cell_center(i, j) for i, j in cells], np.float32).reshape(-1, 2)
     return xy, spec.scale * np.arange(1, len(cells) + 1, dtype=np.float32)
+
+
+BUFFER_KS = (1, 2, 4, 8, 16, 32, 64, 128)
+
+
+def buffer_pairs(obs, size, insert_pos, k: int, key, n_pairs: int = 512, n_recent: int = 64):
+    """``n_pairs`` pairs (o_t, o_{t+k}) from an episode ring buffer's ``obs`` (E, H + 1, ...),
+    episode uniform among its last ``min(size, n_recent)`` filled ones (the newest is
+    ``insert_pos - 1``), t uniform in [0, H + 1 - k)."""
+    import jax
+    import jax.numpy as jnp
+
+    n_ep, steps = obs.shape[:2]
+    k_e, k_t = jax.random.split(key)
+    back = jax.random.randint(k_e, (n_pairs,), 0, jnp.clip(jnp.minimum(size, n_recent), 1))
+    ep = (insert_pos - 1 - back) % n_ep
+    t = jax.random.randint(k_t, (n_pairs,), 0, steps - k)
+    return obs[ep, t], obs[ep, t + k]
 
 
 def graph_structure(edge_dist, geodesic, node_mask, cutoff: float) -> dict:
@@ -167,6 +192,11 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     idx = pick(jax.random.split(jax.random.fold_in(key, 1), n_picks))
     share = jnp.zeros(g.node_mask.shape[0]).at[jnp.maximum(idx, 0)].add(1.0) / n_picks
     plan = graph_lib.plan_path(graph, gstart, goal, dist, cfg.max_waypoints, hp["planning"])
+    buf = m.buffer
+    ks = [k for k in BUFFER_KS if k < buf.obs.shape[1]]
+    pair_d = jnp.stack([jnp.median(agent.temporal_distance(m.agent, *buffer_pairs(
+        buf.obs, buf.size, buf.insert_pos, k, jax.random.fold_in(key, 100 + k))))
+        for k in ks])
     return {"nodes_xy": env.xy(node_states), "node_mask": g.node_mask, "d_start": d_start,
             "eta": eta, "pick_share": share, "edge_count": jnp.sum(jnp.isfinite(g.edge_dist), 1),
             "edge_dist": g.edge_dist, "geodesic": g.geodesic,
@@ -174,7 +204,7 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
             "plan_reachable": plan.reachable, "plan_length": plan.geodesic_length,
             "d_direct_start_final": dist(gstart, goal), "alpha": m.alpha, "kl": m.kl,
             "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final,
-            "probe_d": probe_d, "probe_d_landmark_start": probe_d_q}
+            "probe_d": probe_d, "probe_d_landmark_start": probe_d_q, "buffer_pair_d": pair_d}
 
 
 def main():
@@ -223,6 +253,7 @@ def main():
 
     rows = []
     probe_len = probe_len.tolist()
+    buffer_ks = [k for k in BUFFER_KS if k < state.members.buffer.obs.shape[2]]
     fxy = np.asarray(env.xy(env.final_goals))
     for i, lab in enumerate(labels):
         mask = out["node_mask"][i]
@@ -243,7 +274,9 @@ def main():
                      "probe_path_length": probe_len,
                      "probe_d": [round(float(v), 2) for v in out["probe_d"][i]],
                      "probe_d_landmark_start": [round(float(v), 2)
-                                                for v in out["probe_d_landmark_start"][i]]})
+                                                for v in out["probe_d_landmark_start"][i]],
+                     "buffer_pair_k": buffer_ks,
+                     "buffer_pair_d": [round(float(v), 2) for v in out["buffer_pair_d"][i]]})
     recut = []
     if cutoffs:
         fr = jax.jit(jax.vmap(lambda m, h: recut_member(trainer, m, h, jax.random.PRNGKey(7),
@@ -315,6 +348,10 @@ def main():
         for row in rows:
             print(f"{row['member']:>28} "
                   + " ".join(f"{v:5.1f}" for v in row["probe_d_landmark_start"]))
+    print("TemporalDist(o_t -> o_{t+k}) on the last 64 buffer episodes (median of 512), k "
+          + " ".join(f"{k:g}" for k in buffer_ks))
+    for row in rows:
+        print(f"{row['member']:>28} " + " ".join(f"{v:5.1f}" for v in row["buffer_pair_d"]))
     if recut:
         print("the graphs rebuilt on the same nodes and critics with other cutoffs")
         print(f"{'member':>28} cutoff reach plan_ok plan_len edges under_cutoff components sinks")

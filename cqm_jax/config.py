@@ -25,7 +25,8 @@ TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "
           "noise_clip", "action_l2", "sac_alpha_lr", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
           "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only", "early_resample",
           "vq_data_init", "start_landmark", "recent_counts", "waypoint_radius", "curriculum", "use_graph",
-          "planning", "goal_convergence", "norm_from_rollouts", "stored_landmarks")
+          "planning", "goal_convergence", "norm_from_rollouts", "stored_landmarks",
+          "graph_reach_terminal")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
@@ -181,6 +182,16 @@ class Config:
     # its codes split body states and every decoded code sits near the mean position: every
     # landmark within ~1.5 of the start for 291k steps (benchmarks/results/antumaze_h100_session8).
     stored_landmarks: float = 0.0
+    # 1 (ours, session 17): the graph critic's TD target ends at a transition that reaches its
+    # goal (y = 0 where the reward is 0), so TemporalDist counts the steps to the first reach, as
+    # Eq. 3's derivation assumes; 0 (the default, what the paper's reward and SPEC give):
+    # y = r + gamma Q' everywhere, so Q(o, g) also counts the steps the policy spends outside
+    # the radius after reaching g. Why: HER's future goals are always >= 1 step ahead, so the
+    # pair (o, g = o) that every reach bootstraps from is never a training input; on the CPU
+    # spiral runs the critic read 8-15 steps for pairs 0-1 steps apart in its own buffer,
+    # a floor under every edge that the cutoff of 7 cannot pass (benchmarks/inspect_run.py's
+    # buffer-pair table; benchmarks/results/pointspiral_cpu_small_cutoff20_300k_session17).
+    graph_reach_terminal: float = 0.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")
     use_graph: float = 1.0  # 0: direct TemporalDist instead of geodesic ("without graph")
@@ -379,7 +390,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
         need(getattr(cfg, f) > 0, f, "must be positive")
     for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only",
               "early_resample", "vq_data_init", "start_landmark", "recent_counts",
-              "norm_from_rollouts", "stored_landmarks"):
+              "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal"):
         need(0 <= getattr(cfg, f) <= 1, f, "must lie in [0, 1]")
     for f in SWITCHES:
         need(getattr(cfg, f) in (0, 1), f, "must be 0 or 1 (false or true)")

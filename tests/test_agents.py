@@ -120,6 +120,17 @@ def test_td3_losses_match_hand_computation():
     gq = np_q(state.graph_params, go, gg, ga_unit)
     np.testing.assert_allclose(m["graph_critic_loss"], np.sum(np.mean((gq - gy) ** 2, 1)),
                                rtol=1e-5)
+    # graph_reach_terminal: a reaching transition (reward 0) ends there, its target is 0; the
+    # agent critic's targets do not change
+    assert 0 < np.sum(gr == 0) < len(gr)
+    _, m1 = update(state, batch, graph_batch, jax.random.PRNGKey(3),
+                   {**hp, "graph_reach_terminal": jnp.float32(1.0)})
+    gy1 = np.where(gr == 0, 0.0, gy)
+    assert np.any(gy1 != gy)
+    np.testing.assert_allclose(m1["graph_critic_loss"], np.sum(np.mean((gq - gy1) ** 2, 1)),
+                               rtol=1e-5)
+    np.testing.assert_allclose(m1["graph_target_mean"], gy1.mean(), rtol=1e-5)
+    np.testing.assert_allclose(m1["critic_loss"], m["critic_loss"], rtol=1e-6)
     np.testing.assert_allclose(m["reward_mean"], r.mean(), rtol=1e-6)
     np.testing.assert_allclose(m["graph_reward_mean"], gr.mean(), rtol=1e-6)
 

@@ -48,3 +48,20 @@ def test_recut_values_are_checked_before_anything_loads(tmp_path):
                             str(tmp_path / "no_run"), "--recut", bad],
                            capture_output=True, text=True)
         assert r.returncode == 2 and "--recut" in r.stderr and bad in r.stderr, r.stderr
+
+
+def test_buffer_pairs_are_k_apart_in_recent_filled_episodes():
+    import jax
+    # 10 slots of 6-step episodes (7 observations); obs[e, t] = (e, t). Ring buffer: 12
+    # episodes written, so slots 0-1 hold the newest (insert_pos 2), and with n_recent 4 the
+    # pairs come from slots 1, 0, 9, 8.
+    e, t = np.meshgrid(np.arange(10), np.arange(7), indexing="ij")
+    obs = np.stack([e, t], -1).astype(np.float32)
+    a, b = inspect_run.buffer_pairs(obs, 10, 2, 3, jax.random.key(0), n_pairs=400, n_recent=4)
+    a, b = np.asarray(a), np.asarray(b)
+    assert np.all(a[:, 0] == b[:, 0]) and np.all(b[:, 1] - a[:, 1] == 3)
+    assert set(a[:, 0].astype(int)) == {0, 1, 8, 9}
+    assert set(a[:, 1].astype(int)) == {0, 1, 2, 3}  # t + 3 <= 6
+    # a buffer filling up (size 3, insert_pos 3): only slots 0-2
+    a, _ = inspect_run.buffer_pairs(obs, 3, 3, 6, jax.random.key(1), n_pairs=200, n_recent=64)
+    assert set(np.asarray(a)[:, 0].astype(int)) == {0, 1, 2} and np.all(np.asarray(a)[:, 1] == 0)

@@ -34,7 +34,9 @@ pairs k steps apart in the member's last 64 RL-buffer episodes, the pairs HER re
 graph critic on (goal = an achieved observation); the median of 512 pairs per k. The episode
 did get from o_t to o_{t+k} in k steps, so a critic that reads well above k is pessimistic on
 its own training pairs (a reading below k can be right: the goal counts as reached within the
-env's radius, and a better policy takes a shorter way).
+env's radius, and a better policy takes a shorter way). Late in a run many pairs are an agent
+sitting at its goal (distance 0 for any k), so the table is repeated over the pairs whose x-y
+lie farther apart than the goal radius, with their share.
 """
 
 from __future__ import annotations
@@ -194,9 +196,19 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     plan = graph_lib.plan_path(graph, gstart, goal, dist, cfg.max_waypoints, hp["planning"])
     buf = m.buffer
     ks = [k for k in BUFFER_KS if k < buf.obs.shape[1]]
-    pair_d = jnp.stack([jnp.median(agent.temporal_distance(m.agent, *buffer_pairs(
-        buf.obs, buf.size, buf.insert_pos, k, jax.random.fold_in(key, 100 + k))))
-        for k in ks])
+    pair_d, moving_d, moving = [], [], []
+    for k in ks:
+        k_pairs = jax.random.fold_in(key, 100 + k)
+        a, b = buffer_pairs(buf.obs, buf.size, buf.insert_pos, k, k_pairs)
+        # the same draws from the states (image envs; the obs themselves for state envs)
+        sa, sb = buffer_pairs(buf.states if trainer.image else buf.obs, buf.size,
+                              buf.insert_pos, k, k_pairs)
+        d = agent.temporal_distance(m.agent, a, b)
+        move = jnp.linalg.norm(env.xy(sa) - env.xy(sb), axis=-1) > env.goal_radius
+        pair_d.append(jnp.median(d))
+        moving_d.append(jnp.nanmedian(jnp.where(move, d, jnp.nan)))
+        moving.append(jnp.mean(move))
+    pair_d, moving_d, moving = jnp.stack(pair_d), jnp.stack(moving_d), jnp.stack(moving)
     return {"nodes_xy": env.xy(node_states), "node_mask": g.node_mask, "d_start": d_start,
             "eta": eta, "pick_share": share, "edge_count": jnp.sum(jnp.isfinite(g.edge_dist), 1),
             "edge_dist": g.edge_dist, "geodesic": g.geodesic,
@@ -204,7 +216,8 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
             "plan_reachable": plan.reachable, "plan_length": plan.geodesic_length,
             "d_direct_start_final": dist(gstart, goal), "alpha": m.alpha, "kl": m.kl,
             "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final,
-            "probe_d": probe_d, "probe_d_landmark_start": probe_d_q, "buffer_pair_d": pair_d}
+            "probe_d": probe_d, "probe_d_landmark_start": probe_d_q, "buffer_pair_d": pair_d,
+            "buffer_pair_d_moving": moving_d, "buffer_pair_moving": moving}
 
 
 def main():
@@ -276,7 +289,11 @@ def main():
                      "probe_d_landmark_start": [round(float(v), 2)
                                                 for v in out["probe_d_landmark_start"][i]],
                      "buffer_pair_k": buffer_ks,
-                     "buffer_pair_d": [round(float(v), 2) for v in out["buffer_pair_d"][i]]})
+                     "buffer_pair_d": [round(float(v), 2) for v in out["buffer_pair_d"][i]],
+                     "buffer_pair_d_moving": [round(float(v), 2)
+                                              for v in out["buffer_pair_d_moving"][i]],
+                     "buffer_pair_moving": [round(float(v), 3)
+                                            for v in out["buffer_pair_moving"][i]]})
     recut = []
     if cutoffs:
         fr = jax.jit(jax.vmap(lambda m, h: recut_member(trainer, m, h, jax.random.PRNGKey(7),
@@ -352,6 +369,12 @@ def main():
           + " ".join(f"{k:g}" for k in buffer_ks))
     for row in rows:
         print(f"{row['member']:>28} " + " ".join(f"{v:5.1f}" for v in row["buffer_pair_d"]))
+    print("the same over the pairs whose x-y lie farther apart than the goal radius (moving)")
+    for row in rows:
+        print(f"{row['member']:>28} " + " ".join(f"{v:5.1f}" for v in row["buffer_pair_d_moving"]))
+    print("share of such pairs")
+    for row in rows:
+        print(f"{row['member']:>28} " + " ".join(f"{v:5.2f}" for v in row["buffer_pair_moving"]))
     if recut:
         print("the graphs rebuilt on the same nodes and critics with other cutoffs")
         print(f"{'member':>28} cutoff reach plan_ok plan_len edges under_cutoff components sinks")

@@ -356,25 +356,21 @@ def main():
         print(f"{row['member']:>28} {row['edges']:5d} {row['edges_under_cutoff']:12.2f} "
               f"{row['median_edge_d']:13.1f} {row['components']:10d} "
               f"{row['largest_component']:7d} {row['sink_components']:5d}")
+    def table(title, key, fmt="5.1f"):
+        print(title)
+        for row in rows:
+            print(f"{row['member']:>28} " + " ".join(f"{v:{fmt}}" for v in row[key]))
+
     if probe_len:
-        print("TemporalDist(start -> path cell) against path length "
-              + " ".join(f"{v:g}" for v in probe_len))
-        for row in rows:
-            print(f"{row['member']:>28} " + " ".join(f"{v:5.1f}" for v in row["probe_d"]))
-        print("the same from psi(phi(o_0)) (the start's landmark: its heading and velocities)")
-        for row in rows:
-            print(f"{row['member']:>28} "
-                  + " ".join(f"{v:5.1f}" for v in row["probe_d_landmark_start"]))
-    print("TemporalDist(o_t -> o_{t+k}) on the last 64 buffer episodes (median of 512), k "
-          + " ".join(f"{k:g}" for k in buffer_ks))
-    for row in rows:
-        print(f"{row['member']:>28} " + " ".join(f"{v:5.1f}" for v in row["buffer_pair_d"]))
-    print("the same over the pairs whose x-y lie farther apart than the goal radius (moving)")
-    for row in rows:
-        print(f"{row['member']:>28} " + " ".join(f"{v:5.1f}" for v in row["buffer_pair_d_moving"]))
-    print("share of such pairs")
-    for row in rows:
-        print(f"{row['member']:>28} " + " ".join(f"{v:5.2f}" for v in row["buffer_pair_moving"]))
+        table("TemporalDist(start -> path cell) against path length "
+              + " ".join(f"{v:g}" for v in probe_len), "probe_d")
+        table("the same from psi(phi(o_0)) (the start's landmark: its heading and velocities)",
+              "probe_d_landmark_start")
+    table("TemporalDist(o_t -> o_{t+k}) on the last 64 buffer episodes (median of 512), k "
+          + " ".join(f"{k:g}" for k in buffer_ks), "buffer_pair_d")
+    table("the same over the pairs whose x-y lie farther apart than the goal radius (moving)",
+          "buffer_pair_d_moving")
+    table("share of such pairs", "buffer_pair_moving", "5.2f")
     if recut:
         print("the graphs rebuilt on the same nodes and critics with other cutoffs")
         print(f"{'member':>28} cutoff reach plan_ok plan_len edges under_cutoff components sinks")

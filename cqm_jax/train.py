@@ -221,8 +221,8 @@ def resume_config(args, ap_defaults: dict):
     if given:
         raise ValueError(f"--resume: the run's config.json fixes its config; only --env-steps "
                          f"may be given with --resume, got {', '.join(given)}")
-    if args.env_steps is not None and args.env_steps != cfg.env_steps:
-        new = config_lib.from_dict({"env_steps": args.env_steps}, cfg)
+    new = cfg if args.env_steps is None else config_lib.from_dict({"env_steps": args.env_steps}, cfg)
+    if new.env_steps != cfg.env_steps:
         horizon = make_env(new).horizon
         config_lib.validate(new, horizon)
         step = ckpt.latest_step(os.path.join(run_dir, "checkpoints")) or 0

@@ -881,6 +881,9 @@ def test_resume_extends_the_budget_with_env_steps(run_copy, run_a, restore, caps
     with pytest.raises(ValueError, match=r"env_steps: must be"):
         train.resume_config(args("--env-steps", "-5"), defaults)
     assert train.resume_config(args(), defaults)[0].env_steps == per_chunk  # unchanged
+    assert train.resume_config(args("--env-steps", str(per_chunk)), defaults)[0].env_steps == \
+        per_chunk
+    assert "resume: env_steps" not in capsys.readouterr().out  # the same budget: nothing written
     cfg, sweeps, ablations = train.resume_config(args("--env-steps", str(CFG.env_steps)), defaults)
     assert (cfg, sweeps, ablations) == (CFG, {}, False)
     assert f"env_steps {per_chunk:,} -> {CFG.env_steps:,}" in capsys.readouterr().out

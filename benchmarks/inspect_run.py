@@ -64,6 +64,11 @@ def path_probes_xy(spec):
 BUFFER_KS = (1, 2, 4, 8, 16, 32, 64, 128)
 
 
+def pair_ks(n_obs: int) -> list[int]:
+    """The gaps k of ``BUFFER_KS`` that fit episodes of ``n_obs`` observations (H + 1)."""
+    return [k for k in BUFFER_KS if k < n_obs]
+
+
 def buffer_pairs(obs, size, insert_pos, k: int, key, n_pairs: int = 512, n_recent: int = 64):
     """``n_pairs`` pairs (o_t, o_{t+k}) from an episode ring buffer's ``obs`` (E, H + 1, ...),
     episode uniform among its last ``min(size, n_recent)`` filled ones (the newest is
@@ -195,14 +200,13 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     share = jnp.zeros(g.node_mask.shape[0]).at[jnp.maximum(idx, 0)].add(1.0) / n_picks
     plan = graph_lib.plan_path(graph, gstart, goal, dist, cfg.max_waypoints, hp["planning"])
     buf = m.buffer
-    ks = [k for k in BUFFER_KS if k < buf.obs.shape[1]]
     pair_d, moving_d, moving = [], [], []
-    for k in ks:
+    for k in pair_ks(buf.obs.shape[1]):
         k_pairs = jax.random.fold_in(key, 100 + k)
         a, b = buffer_pairs(buf.obs, buf.size, buf.insert_pos, k, k_pairs)
-        # the same draws from the states (image envs; the obs themselves for state envs)
-        sa, sb = buffer_pairs(buf.states if trainer.image else buf.obs, buf.size,
-                              buf.insert_pos, k, k_pairs)
+        # image envs: the same draws from the states the images show
+        sa, sb = (buffer_pairs(buf.states, buf.size, buf.insert_pos, k, k_pairs)
+                  if trainer.image else (a, b))
         d = agent.temporal_distance(m.agent, a, b)
         move = jnp.linalg.norm(env.xy(sa) - env.xy(sb), axis=-1) > env.goal_radius
         pair_d.append(jnp.median(d))
@@ -266,7 +270,7 @@ def main():
 
     rows = []
     probe_len = probe_len.tolist()
-    buffer_ks = [k for k in BUFFER_KS if k < state.members.buffer.obs.shape[2]]
+    buffer_ks = pair_ks(state.members.buffer.obs.shape[2])
     fxy = np.asarray(env.xy(env.final_goals))
     for i, lab in enumerate(labels):
         mask = out["node_mask"][i]

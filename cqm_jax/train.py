@@ -204,7 +204,11 @@ def load_run_config(run_dir: str):
     return cfg, sweeps, bool(saved.get("ablations", False))
 
 
-def resume_config(args, ap_defaults: dict):
+# the parser's arguments besides the config fields that a resume cannot take
+_RESUME_FIXED = ("preset", "sweep", "ablations", "run_dir")
+
+
+def resume_config(args):
     """(config, sweeps, ablations) to resume ``args.resume`` with: the run's own, and a larger
     ``--env-steps`` if given (written back to its config.json, so a later resume keeps it).
     Any other config flag, ``--preset``, ``--sweep``, ``--ablations`` or ``--run-dir`` would be
@@ -216,8 +220,9 @@ def resume_config(args, ap_defaults: dict):
     cfg, sweeps, ablations = load_run_config(run_dir)
     given = [f"--{f.name.replace('_', '-')}" for f in dataclasses.fields(Config)
              if f.name != "env_steps" and getattr(args, f.name) is not None]
-    given += [f"--{k.replace('_', '-')}" for k in ("preset", "sweep", "ablations", "run_dir")
-              if getattr(args, k) != ap_defaults[k]]
+    ap = build_parser()
+    given += [f"--{k.replace('_', '-')}" for k in _RESUME_FIXED
+              if getattr(args, k) != ap.get_default(k)]
     if given:
         raise ValueError(f"--resume: the run's config.json fixes its config; only --env-steps "
                          f"may be given with --resume, got {', '.join(given)}")
@@ -553,15 +558,13 @@ def use_compile_cache(path: str | None) -> str | None:
 
 
 def main(argv=None) -> int:
-    ap = build_parser()
-    args = ap.parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
         cache = use_compile_cache(args.compile_cache)
         if cache:
             print(f"[cqm] compilation cache: {cache} (--compile-cache off: none)", flush=True)
         if args.resume:
-            cfg, sweeps, ablations = resume_config(
-                args, {k: ap.get_default(k) for k in ("preset", "sweep", "ablations", "run_dir")})
+            cfg, sweeps, ablations = resume_config(args)
             run_dir = args.resume
         else:
             cfg = resolve_config(args)

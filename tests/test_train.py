@@ -870,21 +870,20 @@ def test_resume_extends_the_budget_with_env_steps(run_copy, run_a, restore, caps
     saved["config"]["env_steps"] = per_chunk
     ckpt.write_json_atomic(os.path.join(run_copy, "config.json"), saved)
     ap = train.build_parser()
-    defaults = {k: ap.get_default(k) for k in ("preset", "sweep", "ablations", "run_dir")}
     args = lambda *extra: ap.parse_args(["--resume", run_copy, *extra])
 
     with pytest.raises(ValueError, match=r"only --env-steps .* got --cutoff, --sweep"):
-        train.resume_config(args("--cutoff", "9", "--sweep", "critic_lr=1e-3"), defaults)
+        train.resume_config(args("--cutoff", "9", "--sweep", "critic_lr=1e-3"))
     with pytest.raises(ValueError, match=rf"env_steps: .* already holds {per_chunk:,} env steps"
                                          r".* got 1\b"):
-        train.resume_config(args("--env-steps", "1"), defaults)
+        train.resume_config(args("--env-steps", "1"))
     with pytest.raises(ValueError, match=r"env_steps: must be"):
-        train.resume_config(args("--env-steps", "-5"), defaults)
-    assert train.resume_config(args(), defaults)[0].env_steps == per_chunk  # unchanged
-    assert train.resume_config(args("--env-steps", str(per_chunk)), defaults)[0].env_steps == \
+        train.resume_config(args("--env-steps", "-5"))
+    assert train.resume_config(args())[0].env_steps == per_chunk  # unchanged
+    assert train.resume_config(args("--env-steps", str(per_chunk)))[0].env_steps == \
         per_chunk
     assert "resume: env_steps" not in capsys.readouterr().out  # the same budget: nothing written
-    cfg, sweeps, ablations = train.resume_config(args("--env-steps", str(CFG.env_steps)), defaults)
+    cfg, sweeps, ablations = train.resume_config(args("--env-steps", str(CFG.env_steps)))
     assert (cfg, sweeps, ablations) == (CFG, {}, False)
     assert f"env_steps {per_chunk:,} -> {CFG.env_steps:,}" in capsys.readouterr().out
     assert train.load_run_config(run_copy)[0] == CFG  # written back

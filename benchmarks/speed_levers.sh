@@ -11,6 +11,11 @@
 #            bfloat16: the 16-member program is bound by memory bandwidth, session 6);
 #   noautotune  1 member with XLA's GPU autotuning off (`--xla_gpu_autotune_level=0`): how much
 #            of the compile time is autotuning, and what it costs to run.
+#   notriton 16 members with XLA's Triton GEMM fusions off (`--xla_gpu_enable_triton_gemm=false`:
+#            every matmul goes to cuBLAS; session 6's profile found the top GEMM fusion at ~30
+#            TFLOP/s, a small share of the card's TF32 peak);
+#   utd      members DEFAULT_SEEDS with the update-ratio knob (`updates_per_step 0.25`,
+#            `batch_size 4096`, `tau 0.02`: the CPU's candidate, session 14), against `default`.
 #
 #   bash benchmarks/speed_levers.sh OUT [PRESET]
 #   LEVERS="default tf32" DEFAULT_SEEDS=16 bash benchmarks/speed_levers.sh OUT   # one 10-min call
@@ -20,16 +25,17 @@
 # one 10-minute call: split them with LEVERS. STEP_TIMEOUT (s, default 250) bounds each step;
 # ITERS (default 1) is the iterations per timed chunk.
 #
-# Writes OUT/levers_{default,bf16,tf32,bf16act,noautotune}.json and prints one table at the end.
+# Writes OUT/levers_{default,bf16,tf32,bf16act,noautotune,notriton,utd}.json and prints one table at the end.
 set -uo pipefail
 out=${1:?out dir}; preset=${2:-PointNMaze}
 here=$(cd "$(dirname "$0")/.." && pwd)
 cd "$here"; mkdir -p "$out"
 quiet() { grep -v "import warp\|import mujoco_warp"; }
-levers=${LEVERS:-default bf16act bf16 tf32 noautotune}; t=${STEP_TIMEOUT:-250}
+levers=${LEVERS:-default bf16act bf16 tf32 noautotune notriton utd}; t=${STEP_TIMEOUT:-250}
 for lever in $levers; do  # refuse a typo before any device time is spent
-  case $lever in default|bf16act|bf16|tf32|noautotune) ;;
-    *) echo "unknown lever '$lever' (LEVERS: default bf16act bf16 tf32 noautotune)" >&2; exit 2 ;;
+  case $lever in default|bf16act|bf16|tf32|noautotune|notriton|utd) ;;
+    *) echo "unknown lever '$lever' (LEVERS: default bf16act bf16 tf32 noautotune notriton utd)" >&2
+       exit 2 ;;
   esac
 done
 speed=(python3 benchmarks/trainer_speed.py --preset "$preset" --chunks 1 --iters-per-chunk "${ITERS:-1}")
@@ -40,6 +46,10 @@ for lever in $levers; do
     bf16act) timeout "$t" "${speed[@]}" --seeds 16 --set activation_dtype=bfloat16 --out "$out/levers_bf16act.json" 2>&1 | quiet ;;
     noautotune) XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0" timeout "$t" \
         "${speed[@]}" --seeds 1 --out "$out/levers_noautotune.json" 2>&1 | quiet ;;
+    notriton) XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_triton_gemm=false" timeout "$t" \
+        "${speed[@]}" --seeds 16 --out "$out/levers_notriton.json" 2>&1 | quiet ;;
+    utd) timeout "$t" "${speed[@]}" --seeds "${DEFAULT_SEEDS:-1,16}" --set updates_per_step=0.25 \
+        --set batch_size=4096 --set tau=0.02 --out "$out/levers_utd.json" 2>&1 | quiet ;;
   esac
 done
 python3 - "$out" <<'PY'
@@ -47,7 +57,7 @@ import json, os, sys
 out = sys.argv[1]
 print("\n| setting | members | compile s | env steps/s total | updates/s per member |")
 print("|---|---:|---:|---:|---:|")
-for name in ("default", "bf16act", "bf16", "tf32", "noautotune"):
+for name in ("default", "bf16act", "bf16", "tf32", "noautotune", "notriton", "utd"):
     path = os.path.join(out, f"levers_{name}.json")
     if not os.path.exists(path):
         print(f"| {name} | (no result) | | | |")

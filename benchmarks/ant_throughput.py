@@ -201,6 +201,21 @@ def time_rollout(env, batch, steps, repeats, full_data=False) -> dict:
             "finite": bool(np.all(np.isfinite(np.asarray(xy))))}
 
 
+def profile(env, batch: int, steps: int, top: int, trace_dir: str) -> dict:
+    """Where the device time of ``steps`` batched env steps goes: one traced call of the
+    compiled rollout, summarised by ``benchmarks/profile_trace.py`` (kernels by name and kind,
+    and by source line inside MJX)."""
+    import jax
+    from benchmarks.profile_trace import hlo_index, summarise, traced_events
+
+    key = jax.random.PRNGKey(0)
+    f = jax.jit(make_rollout(env, batch, steps)).lower(key).compile()
+    jax.block_until_ready(f(key))
+    events, source, wall, _ = traced_events(lambda: f(key), 1, trace_dir)
+    summary = summarise(events, top, hlo_index(f.as_text(), prefer="mjx/_src"))
+    return {"batch": batch, "steps": steps, "source": source, "wall_ms": 1e3 * wall, **summary}
+
+
 def _table(rows, cols) -> str:
     head = "| " + " | ".join(cols) + " |\n|" + "|".join("---:" for _ in cols) + "|\n"
     def fmt(v):
@@ -224,7 +239,20 @@ def markdown(res: dict) -> str:
         md += _table(res["variants"], ["variant", "options", "batch", "steps_per_s", "compile_s",
                                        "temp_mb", "max_dqpos", "max_dqvel",
                                        "wall_contact_physics_steps"]) + "\n"
-    return md + f"state bytes per env: {res['state_bytes_per_env']}\n"
+    md += f"state bytes per env: {res['state_bytes_per_env']}\n"
+    prof = res.get("profile")
+    if prof:
+        md += (f"\nProfile, batch {prof['batch']}, {prof['steps']} env steps: summed device time "
+               f"{prof['total_ms']:.1f} ms (wall {prof['wall_ms']:.1f} ms traced)\n\n")
+        md += _table([dict(kind=k, ms=v["total_ms"], share=f"{v['share']:.1%}")
+                      for k, v in prof["kinds"].items()], ["kind", "ms", "share"]) + "\n"
+        md += _table([dict(source=r["source"][:120], ms=r["total_ms"], share=f"{r['share']:.1%}")
+                      for r in prof["by_source"]], ["source", "ms", "share"]) + "\n"
+        md += _table([dict(name=r["name"][:60], count=r["count"], ms=r["total_ms"],
+                           share=f"{r['share']:.1%}",
+                           op=(r.get("hlo") or {}).get("op_name", "").rsplit("/", 1)[-1][:40])
+                      for r in prof["top"]], ["name", "count", "ms", "share", "op"])
+    return md
 
 
 def main(argv=None):
@@ -240,6 +268,10 @@ def main(argv=None):
     p.add_argument("--cpu-procs", type=int, default=0, help="0: os.cpu_count(); -1: skip")
     p.add_argument("--cpu-seconds", type=float, default=10.0)
     p.add_argument("--budget-s", type=float, default=1e9, help="start nothing new after this")
+    p.add_argument("--profile", type=int, default=0, metavar="BATCH",
+                   help="also profile --steps env steps of the default at this batch (0: no)")
+    p.add_argument("--profile-top", type=int, default=20)
+    p.add_argument("--trace-dir", default="/tmp/cqm_ant_profile")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     for v in filter(None, args.variants.split(",")):
@@ -289,6 +321,9 @@ def main(argv=None):
             r.update(fidelity(venv))
         res["variants"].append(r)
         print(r, flush=True)
+        save()
+    if args.profile > 0 and time.perf_counter() - start <= args.budget_s:
+        res["profile"] = profile(env, args.profile, args.steps, args.profile_top, args.trace_dir)
         save()
     save()
     md = markdown(res)

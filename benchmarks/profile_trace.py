@@ -202,6 +202,29 @@ def summarise(events: list[dict], top: int, index: dict | None = None) -> dict:
                    sorted(by_source.items(), key=lambda kv: -kv[1])][:top] if index else [])
 
 
+def traced_events(call, repeats: int, trace_dir: str) -> tuple[list[dict], str, float, str]:
+    """Run ``call()`` (already compiled and warm) ``repeats`` times under the JAX profiler;
+    returns the trace's device events (``device_events``), which process they came from, the
+    wall seconds per call (traced) and the Perfetto file's path."""
+    import jax
+
+    os.makedirs(trace_dir, exist_ok=True)
+    traces = lambda: set(glob.glob(os.path.join(trace_dir, "**", "perfetto_trace.json.gz"),
+                                   recursive=True))
+    before = traces()
+    t = time.perf_counter()
+    with jax.profiler.trace(trace_dir, create_perfetto_trace=True):
+        for _ in range(repeats):
+            jax.block_until_ready(call())
+    wall = (time.perf_counter() - t) / repeats
+    new = sorted(traces() - before, key=os.path.getmtime)
+    if not new:
+        raise RuntimeError(f"the profiler wrote no perfetto_trace.json.gz under {trace_dir}")
+    with gzip.open(new[-1]) as f:
+        events, source = device_events(json.load(f))
+    return events, source, wall, new[-1]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--preset", default="PointNMaze")
@@ -249,20 +272,7 @@ def main():
     jax.block_until_ready(call())  # warm
     index = hlo_index(compiled.as_text())
 
-    os.makedirs(args.trace_dir, exist_ok=True)
-    traces = lambda: set(glob.glob(os.path.join(args.trace_dir, "**", "perfetto_trace.json.gz"),
-                                   recursive=True))
-    before = traces()
-    t = time.perf_counter()
-    with jax.profiler.trace(args.trace_dir, create_perfetto_trace=True):
-        for _ in range(args.repeats):
-            jax.block_until_ready(call())
-    wall = (time.perf_counter() - t) / args.repeats
-    new = sorted(traces() - before, key=os.path.getmtime)
-    if not new:
-        raise RuntimeError(f"the profiler wrote no perfetto_trace.json.gz under {args.trace_dir}")
-    with gzip.open(new[-1]) as f:
-        events, source = device_events(json.load(f))
+    events, source, wall, trace_path = traced_events(call, args.repeats, args.trace_dir)
     summary = summarise(events, args.top, index)
     per_call = summary["total_ms"] / args.repeats
     print(f"{args.piece}, {n} member(s), {jax.devices()[0].device_kind}: wall {1e3 * wall:.2f} ms "
@@ -284,7 +294,7 @@ def main():
     save_results(args.out, summary["top"], preset=args.preset, overrides=overrides,
                  piece=args.piece, members=n, steps=args.steps, repeats=args.repeats,
                  source=source, wall_ms_per_call=1e3 * wall, summed_ms_per_call=per_call,
-                 kinds=summary["kinds"], by_source=summary["by_source"], trace=new[-1])
+                 kinds=summary["kinds"], by_source=summary["by_source"], trace=trace_path)
 
 
 if __name__ == "__main__":

@@ -37,6 +37,12 @@ its own training pairs (a reading below k can be right: the goal counts as reach
 env's radius, and a better policy takes a shorter way). Late in a run many pairs are an agent
 sitting at its goal (distance 0 for any k), so the table is repeated over the pairs whose x-y
 lie farther apart than the goal radius, with their share.
+
+How far the agent goes (every env, ``episode_excursions``): per episode, the farthest x-y
+distance from the episode's first observation, as the median over the member's last 64
+buffer episodes and over its random-phase episodes (the first ``random_iters * num_envs``,
+NaN once the ring buffer has overwritten them). A policy whose episodes stay closer to their
+start than random actions do has learnt to stand still.
 """
 
 from __future__ import annotations
@@ -82,6 +88,17 @@ def buffer_pairs(obs, size, insert_pos, k: int, key, n_pairs: int = 512, n_recen
     ep = (insert_pos - 1 - back) % n_ep
     t = jax.random.randint(k_t, (n_pairs,), 0, steps - k)
     return obs[ep, t], obs[ep, t + k]
+
+
+def episode_excursions(xy_of, obs, size, slots, valid):
+    """Median over the episodes in ring-buffer ``slots`` (in [0, E); those below ``size`` and
+    where ``valid``) of each episode's farthest x-y distance from its first observation;
+    ``xy_of`` maps observations to x-y."""
+    import jax.numpy as jnp
+
+    xy = xy_of(obs[slots])  # (n, H + 1, 2)
+    far = jnp.max(jnp.linalg.norm(xy - xy[:, :1], axis=-1), axis=1)
+    return jnp.nanmedian(jnp.where(valid & (slots < jnp.maximum(size, 1)), far, jnp.nan))
 
 
 def graph_structure(edge_dist, geodesic, node_mask, cutoff: float) -> dict:
@@ -213,6 +230,14 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
         moving_d.append(jnp.nanmedian(jnp.where(move, d, jnp.nan)))
         moving.append(jnp.mean(move))
     pair_d, moving_d, moving = jnp.stack(pair_d), jnp.stack(moving_d), jnp.stack(moving)
+    states = buf.states if trainer.image else buf.obs
+    n_ep = states.shape[0]
+    back = jnp.arange(min(64, n_ep))
+    recent = (buf.insert_pos - 1 - back) % n_ep
+    excursion_recent = episode_excursions(env.xy, states, buf.size, recent, back < buf.size)
+    n_random = min(trainer.sizes["random_iters"] * cfg.num_envs, n_ep)
+    excursion_random = episode_excursions(env.xy, states, buf.size, jnp.arange(max(n_random, 1)),
+                                          n_random > 0)
     return {"nodes_xy": env.xy(node_states), "node_mask": g.node_mask, "d_start": d_start,
             "eta": eta, "pick_share": share, "edge_count": jnp.sum(jnp.isfinite(g.edge_dist), 1),
             "edge_dist": g.edge_dist, "geodesic": g.geodesic,
@@ -221,7 +246,8 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
             "d_direct_start_final": dist(gstart, goal), "alpha": m.alpha, "kl": m.kl,
             "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final,
             "probe_d": probe_d, "probe_d_landmark_start": probe_d_q, "buffer_pair_d": pair_d,
-            "buffer_pair_d_moving": moving_d, "buffer_pair_moving": moving}
+            "buffer_pair_d_moving": moving_d, "buffer_pair_moving": moving,
+            "excursion_recent": excursion_recent, "excursion_random": excursion_random}
 
 
 def main():
@@ -272,6 +298,8 @@ def main():
     probe_len = probe_len.tolist()
     buffer_ks = pair_ks(state.members.buffer.obs.shape[2])
     fxy = np.asarray(env.xy(env.final_goals))
+    # the random-phase episodes are gone once the ring buffer has wrapped
+    random_kept = int(state.env_steps) // env.horizon <= state.members.buffer.obs.shape[1]
     for i, lab in enumerate(labels):
         mask = out["node_mask"][i]
         d = out["d_start"][i]
@@ -297,7 +325,10 @@ def main():
                      "buffer_pair_d_moving": [round(float(v), 2)
                                               for v in out["buffer_pair_d_moving"][i]],
                      "buffer_pair_moving": [round(float(v), 3)
-                                            for v in out["buffer_pair_moving"][i]]})
+                                            for v in out["buffer_pair_moving"][i]],
+                     "excursion_recent": float(out["excursion_recent"][i]),
+                     "excursion_random": float(out["excursion_random"][i]) if random_kept
+                     else float("nan")})
     recut = []
     if cutoffs:
         fr = jax.jit(jax.vmap(lambda m, h: recut_member(trainer, m, h, jax.random.PRNGKey(7),
@@ -375,6 +406,10 @@ def main():
     table("the same over the pairs whose x-y lie farther apart than the goal radius (moving)",
           "buffer_pair_d_moving")
     table("share of such pairs", "buffer_pair_moving", "5.2f")
+    print(f"{'member':>28} excursion: last 64 episodes, random phase (median farthest x-y "
+          "from the episode's start)")
+    for row in rows:
+        print(f"{row['member']:>28} {row['excursion_recent']:6.2f} {row['excursion_random']:6.2f}")
     if recut:
         print("the graphs rebuilt on the same nodes and critics with other cutoffs")
         print(f"{'member':>28} cutoff reach plan_ok plan_len edges under_cutoff components sinks")

@@ -65,3 +65,19 @@ def test_buffer_pairs_are_k_apart_in_recent_filled_episodes():
     # a buffer filling up (size 3, insert_pos 3): only slots 0-2
     a, _ = inspect_run.buffer_pairs(obs, 3, 3, 6, jax.random.key(1), n_pairs=200, n_recent=64)
     assert set(np.asarray(a)[:, 0].astype(int)) == {0, 1, 2} and np.all(np.asarray(a)[:, 1] == 0)
+
+
+def test_episode_excursions_take_the_farthest_point_of_each_valid_episode():
+    import jax.numpy as jnp
+    # 4 slots of 3-step episodes; slot e walks e units in x at its second step and comes back
+    obs = np.zeros((4, 4, 2), np.float32)
+    for e in range(4):
+        obs[e, 1, 0] = e
+        obs[e, :, 1] = 5.0  # an offset that the start subtracts
+    xy = lambda o: o[..., :2]
+    # all four filled: farthest 0, 1, 2, 3 -> median 1.5
+    assert float(inspect_run.episode_excursions(xy, obs, 4, jnp.arange(4), True)) == 1.5
+    # size 2: only slots 0 and 1 count -> median 0.5
+    assert float(inspect_run.episode_excursions(xy, obs, 2, jnp.arange(4), True)) == 0.5
+    # nothing valid: NaN
+    assert np.isnan(float(inspect_run.episode_excursions(xy, obs, 4, jnp.arange(4), False)))

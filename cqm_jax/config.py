@@ -106,6 +106,10 @@ class Config:
     policy_noise: float = 0.05
     noise_clip: float = 0.5  # TD3 target-noise clip (unit actions)
     action_l2: float = 0.01
+    # SAC's temperature: learnt towards the target entropy -|A| at this rate; 0 keeps it fixed
+    # at sac_init_alpha (ours; session 18: on the CPU's small AntUMaze setup the learnt one fell
+    # to ~2e-4 by 100k env steps and the ant then moved less than at random, a fixed 0.1 kept
+    # random-level motion; benchmarks/results/antumaze_cpu_small_session18)
     sac_alpha_lr: float = 3e-4
     her_ratio: float = 0.8
     graph_her_ratio: float = 1.0
@@ -386,8 +390,9 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(0 < cfg.gamma < 1, "gamma", "must lie in (0, 1)")
     need(cfg.updates_per_step > 0, "updates_per_step", "must be positive")
     need(cfg.vq_updates_per_step > 0, "vq_updates_per_step", "must be positive")
-    for f in ("actor_lr", "critic_lr", "vq_lr", "sac_alpha_lr", "kde_bandwidth", "sac_init_alpha"):
+    for f in ("actor_lr", "critic_lr", "vq_lr", "kde_bandwidth", "sac_init_alpha"):
         need(getattr(cfg, f) > 0, f, "must be positive")
+    need(cfg.sac_alpha_lr >= 0, "sac_alpha_lr", "must be >= 0 (0: a fixed temperature)")
     for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only",
               "early_resample", "vq_data_init", "start_landmark", "recent_counts",
               "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal"):

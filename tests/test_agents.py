@@ -165,6 +165,10 @@ def test_sac_losses_match_hand_computation():
     step = float(new.log_alpha - state.log_alpha)
     np.testing.assert_allclose(step, -3e-4 * np.sign(entropy + ACT), rtol=1e-3)
     np.testing.assert_allclose(m["sac_alpha"], 0.5 * np.exp(step), rtol=1e-5)
+    # alpha_lr 0 (config sac_alpha_lr 0): the temperature stays where it started
+    fixed, m0 = update(state, batch, batch, key, {**hparams("sac"), "alpha_lr": jnp.float32(0)})
+    assert float(fixed.log_alpha) == float(state.log_alpha)
+    np.testing.assert_allclose(m0["sac_alpha"], 0.5, rtol=1e-6)
 
 
 # ---- schedules -----------------------------------------------------------------------------------

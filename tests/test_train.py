@@ -586,6 +586,16 @@ def test_ablation_switches_read_and_validated():
     assert float(hp["curriculum"]) == 1.0
 
 
+def test_sac_temperature_may_be_fixed_but_not_negative():
+    """sac_alpha_lr 0 keeps SAC's temperature at sac_init_alpha (the agent's Adam step scales by
+    it); a negative rate, or a zero learning rate elsewhere, is refused naming the field."""
+    config_lib.validate(config_lib.from_dict({"agent": "sac", "sac_alpha_lr": 0}))
+    with pytest.raises(ValueError, match=r"sac_alpha_lr: must be >= 0.*-0\.001"):
+        config_lib.validate(config_lib.from_dict({"agent": "sac", "sac_alpha_lr": -1e-3}))
+    with pytest.raises(ValueError, match=r"actor_lr: must be positive.*0\.0"):
+        config_lib.validate(config_lib.from_dict({"actor_lr": 0}))
+
+
 def test_members_of_ablations_labels_and_values():
     labels, hp = train.members_of(CFG, {}, ablations=True)
     groups = ["full", "no_curriculum", "no_graph", "no_planning", "no_goal_convergence"]

@@ -234,7 +234,8 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     n_ep = states.shape[0]
     back = jnp.arange(min(64, n_ep))
     recent = (buf.insert_pos - 1 - back) % n_ep
-    excursion_recent = episode_excursions(env.xy, states, buf.size, recent, back < buf.size)
+    # before the ring wraps, the slots past the newest wrap round to unfilled ones (>= size)
+    excursion_recent = episode_excursions(env.xy, states, buf.size, recent, True)
     n_random = min(trainer.sizes["random_iters"] * cfg.num_envs, n_ep)
     excursion_random = episode_excursions(env.xy, states, buf.size, jnp.arange(max(n_random, 1)),
                                           n_random > 0)

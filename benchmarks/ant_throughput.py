@@ -182,7 +182,9 @@ def state_bytes(env, full_data: bool) -> int:
     return int(sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(tree)))
 
 
-def time_rollout(env, batch, steps, repeats, full_data=False) -> dict:
+def time_rollout(env, batch, steps, repeats, full_data=False):
+    """``(row, compiled rollout)``: the row has the compile time, the best of ``repeats`` timed
+    runs and the temp memory; the compiled rollout is returned for ``profile`` to reuse."""
     import jax
     t0 = time.perf_counter()
     f = jax.jit(make_rollout(env, batch, steps, full_data)).lower(jax.random.PRNGKey(0)).compile()
@@ -198,19 +200,20 @@ def time_rollout(env, batch, steps, repeats, full_data=False) -> dict:
     return {"batch": batch, "steps": steps, "compile_s": round(compile_s, 2),
             "run_s": round(best, 4), "steps_per_s": float(batch * steps / best),
             "temp_mb": temp_mb,
-            "finite": bool(np.all(np.isfinite(np.asarray(xy))))}
+            "finite": bool(np.all(np.isfinite(np.asarray(xy))))}, f
 
 
-def profile(env, batch: int, steps: int, top: int, trace_dir: str) -> dict:
+def profile(env, batch: int, steps: int, top: int, trace_dir: str, compiled=None) -> dict:
     """Where the device time of ``steps`` batched env steps goes: one traced call of the
-    compiled rollout, summarised by ``benchmarks/profile_trace.py`` (kernels by name and kind,
-    and by source line inside MJX)."""
+    compiled rollout (``compiled``, e.g. ``time_rollout``'s at this batch, or compiled here),
+    summarised by ``benchmarks/profile_trace.py`` (kernels by name and kind, and by source line
+    inside MJX)."""
     import jax
     from benchmarks.profile_trace import hlo_index, summarise, traced_events
 
     key = jax.random.PRNGKey(0)
-    f = jax.jit(make_rollout(env, batch, steps)).lower(key).compile()
-    jax.block_until_ready(f(key))
+    f = compiled or jax.jit(make_rollout(env, batch, steps)).lower(key).compile()
+    jax.block_until_ready(f(key))  # warm (a compiled rollout's first run)
     events, source, wall, _ = traced_events(lambda: f(key), 1, trace_dir)
     summary = summarise(events, top, hlo_index(f.as_text(), prefer="mjx/_src"))
     return {"batch": batch, "steps": steps, "source": source, "wall_ms": 1e3 * wall, **summary}
@@ -300,10 +303,13 @@ def main(argv=None):
         res["cpu"] = cpu_baseline(env, procs, args.cpu_seconds)
         print(f"MuJoCo C, {procs} processes: {res['cpu']['steps_per_s']:,.0f} env steps/s")
         save()
+    profiled = None
     for b in [int(x) for x in args.batch_sizes.split(",") if x]:
         if time.perf_counter() - start > args.budget_s:
             break
-        r = time_rollout(env, b, args.steps, args.repeats)
+        r, f = time_rollout(env, b, args.steps, args.repeats)
+        if b == args.profile:
+            profiled = f  # the profile below reuses this compile
         if res["cpu"]:
             r["x_cpu"] = round(r["steps_per_s"] / res["cpu"]["steps_per_s"], 1)
         res["batch"].append(r)
@@ -316,14 +322,15 @@ def main(argv=None):
         r = {"variant": name, "options": VARIANTS[name]}
         if args.variant_batch > 0:
             r.update(time_rollout(venv, args.variant_batch, args.steps, args.repeats,
-                                  full_data=name == "full_data"))
+                                  full_data=name == "full_data")[0])
         if args.fidelity and name != "full_data":  # full_data: the default's physics
             r.update(fidelity(venv))
         res["variants"].append(r)
         print(r, flush=True)
         save()
     if args.profile > 0 and time.perf_counter() - start <= args.budget_s:
-        res["profile"] = profile(env, args.profile, args.steps, args.profile_top, args.trace_dir)
+        res["profile"] = profile(env, args.profile, args.steps, args.profile_top, args.trace_dir,
+                                 profiled)
         save()
     save()
     md = markdown(res)

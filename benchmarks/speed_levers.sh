@@ -31,12 +31,12 @@ out=${1:?out dir}; preset=${2:-PointNMaze}
 here=$(cd "$(dirname "$0")/.." && pwd)
 cd "$here"; mkdir -p "$out"
 quiet() { grep -v "import warp\|import mujoco_warp"; }
-levers=${LEVERS:-default bf16act bf16 tf32 noautotune notriton utd}; t=${STEP_TIMEOUT:-250}
+all_levers="default bf16act bf16 tf32 noautotune notriton utd"  # also the table's row order
+levers=${LEVERS:-$all_levers}; t=${STEP_TIMEOUT:-250}
 for lever in $levers; do  # refuse a typo before any device time is spent
-  case $lever in default|bf16act|bf16|tf32|noautotune|notriton|utd) ;;
-    *) echo "unknown lever '$lever' (LEVERS: default bf16act bf16 tf32 noautotune notriton utd)" >&2
-       exit 2 ;;
-  esac
+  if [[ " $all_levers " != *" $lever "* ]]; then
+    echo "unknown lever '$lever' (LEVERS: $all_levers)" >&2; exit 2
+  fi
 done
 speed=(python3 benchmarks/trainer_speed.py --preset "$preset" --chunks 1 --iters-per-chunk "${ITERS:-1}")
 for lever in $levers; do
@@ -52,12 +52,12 @@ for lever in $levers; do
         --set batch_size=4096 --set tau=0.02 --out "$out/levers_utd.json" 2>&1 | quiet ;;
   esac
 done
-python3 - "$out" <<'PY'
+python3 - "$out" $all_levers <<'PY'
 import json, os, sys
 out = sys.argv[1]
 print("\n| setting | members | compile s | env steps/s total | updates/s per member |")
 print("|---|---:|---:|---:|---:|")
-for name in ("default", "bf16act", "bf16", "tf32", "noautotune", "notriton", "utd"):
+for name in sys.argv[2:]:
     path = os.path.join(out, f"levers_{name}.json")
     if not os.path.exists(path):
         print(f"| {name} | (no result) | | | |")

@@ -27,7 +27,8 @@ termination: every transition bootstraps; on images read o, g as features, see b
   TD3 actor: `L_pi = -mean_B Q_1(o, g, pi(o, g)) + action_l2 * mean_{B,d} pi(o, g)^2`.
 - SAC (Haarnoja et al. 2018): `y = r + gamma * (min_i Q'_i(o', a', g) - alpha log pi(a'|o', g))`,
   `a' ~ pi(.|o', g)`; `L_pi = mean_B (alpha log pi(a|o, g) - min_i Q_i(o, g, a))`, `a ~ pi`;
-  `L_alpha = -mean_B log_alpha * (log pi(a|o, g) + target_entropy)`, target_entropy = -d.
+  `L_alpha = -mean_B log_alpha * (log pi(a|o, g) + target_entropy)`, target_entropy =
+  hparams["target_entropy"] * d (-d by default).
 - Graph critic (paper Appendix D.3, after DHRL): a second twin critic trained on its own batch
   (the caller samples it with HER ratio 1.0) with the TD3 critic loss above, its target action
   from the agent's *target actor* (TD3: with the same smoothing noise; SAC: the tanh-mean of the
@@ -82,7 +83,7 @@ _COMMON_HPARAMS = {"actor_lr": 1e-4, "critic_lr": 1e-3, "tau": 0.005, "norm_from
 _KIND_HPARAMS = {
     "td3": {"expl_noise": 0.1, "random_eps": 0.2, "policy_noise": 0.05, "noise_clip": 0.5,
             "action_l2": 0.01},
-    "sac": {"alpha_lr": 3e-4},
+    "sac": {"alpha_lr": 3e-4, "target_entropy": -1.0},
 }
 _NORM_STD_MIN, _NORM_CLIP = 1e-2, 5.0
 _TD_ARG_MIN = 1e-6  # floor of 1 + (1 - gamma) Q, so TemporalDist <= log(1e-6) / log(gamma)
@@ -94,7 +95,8 @@ def _check_kind(kind: str) -> None:
 
 
 def default_agent_hparams(kind: str) -> dict:
-    """The paper's values (SPEC section 2) as float32 scalars; SAC's alpha_lr is ours (3e-4)."""
+    """The paper's values (SPEC section 2) as float32 scalars; SAC's alpha_lr (3e-4) and
+    target_entropy (-1 per action dimension) are ours."""
     _check_kind(kind)
     values = {**_COMMON_HPARAMS, **_KIND_HPARAMS[kind]}
     return {name: jnp.float32(v) for name, v in values.items()}
@@ -462,7 +464,8 @@ class Agent:
                                                  state.actor_opt_state, hparams["actor_lr"])
             log_alpha, alpha_opt, al_loss = state.log_alpha, state.alpha_opt_state, 0.0
             if self.kind == "sac":
-                err = jax.lax.stop_gradient(logp - self.action_size)  # log pi + target_entropy
+                target = hparams["target_entropy"] * self.action_size
+                err = jax.lax.stop_gradient(logp + target)  # log pi + target_entropy
                 alpha_loss = lambda la: -jnp.mean(la * err)
                 al_loss, grad = jax.value_and_grad(alpha_loss)(state.log_alpha)
                 log_alpha, alpha_opt = _adam_step(state.log_alpha, grad, state.alpha_opt_state,

@@ -22,7 +22,7 @@ CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file
 
 # Scalars that may be traced (and swept with vmap). Everything else is static.
 TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "policy_noise",
-          "noise_clip", "action_l2", "sac_alpha_lr", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
+          "noise_clip", "action_l2", "sac_alpha_lr", "sac_target_entropy", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
           "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only", "early_resample",
           "vq_data_init", "start_landmark", "recent_counts", "waypoint_radius", "curriculum", "use_graph",
           "planning", "goal_convergence", "norm_from_rollouts", "stored_landmarks",
@@ -111,6 +111,10 @@ class Config:
     # to ~2e-4 by 100k env steps and the ant then moved less than at random, a fixed 0.1 kept
     # random-level motion; benchmarks/results/antumaze_cpu_small_session18)
     sac_alpha_lr: float = 3e-4
+    # SAC's target entropy per action dimension (ours): the temperature is learnt towards
+    # sac_target_entropy * |A| (-1: the usual -|A|). Nats of the tanh-Gaussian in unit actions,
+    # so it must lie below log 2 (the uniform's); higher keeps the policy wider.
+    sac_target_entropy: float = -1.0
     her_ratio: float = 0.8
     graph_her_ratio: float = 1.0
     # --- VQ-VAE
@@ -393,6 +397,9 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     for f in ("actor_lr", "critic_lr", "vq_lr", "kde_bandwidth", "sac_init_alpha"):
         need(getattr(cfg, f) > 0, f, "must be positive")
     need(cfg.sac_alpha_lr >= 0, "sac_alpha_lr", "must be >= 0 (0: a fixed temperature)")
+    need(math.isfinite(cfg.sac_target_entropy) and cfg.sac_target_entropy < math.log(2),
+         "sac_target_entropy", "must be finite and below log 2 = 0.693 (nats per action "
+         "dimension of a distribution on [-1, 1])")
     for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only",
               "early_resample", "vq_data_init", "start_landmark", "recent_counts",
               "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal"):

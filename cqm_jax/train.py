@@ -61,6 +61,7 @@ FIELD_HELP = {
     "noise_clip": "TD3 target-noise clip",
     "action_l2": "TD3 actor action L2 penalty", "sac_alpha_lr": "SAC temperature learning rate",
     "sac_init_alpha": "SAC temperature at initialisation (ours, static; 1.0 as SB3's auto)",
+    "sac_target_entropy": "SAC target entropy per action dimension (ours; -1: -|A|)",
     "her_ratio": "HER relabel ratio, agent critic", "graph_her_ratio": "HER ratio, graph critic",
     "num_codes": "VQ-VAE codebook size k", "code_dim": "VQ-VAE code dimension",
     "vq_hidden": "VQ-VAE MLP hidden sizes", "vq_buffer_size": "VQ buffer (recent) in transitions",

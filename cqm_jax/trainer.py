@@ -139,6 +139,7 @@ def hparams_from_config(cfg: Config) -> dict:
     """The traced scalars of a config as float32 (names as the agent expects them)."""
     hp = {name: jnp.float32(getattr(cfg, name)) for name in TRACED}
     hp["alpha_lr"] = hp.pop("sac_alpha_lr")
+    hp["target_entropy"] = hp.pop("sac_target_entropy")
     return hp
 
 

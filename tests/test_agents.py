@@ -169,6 +169,15 @@ def test_sac_losses_match_hand_computation():
     fixed, m0 = update(state, batch, batch, key, {**hparams("sac"), "alpha_lr": jnp.float32(0)})
     assert float(fixed.log_alpha) == float(state.log_alpha)
     np.testing.assert_allclose(m0["sac_alpha"], 0.5, rtol=1e-6)
+    # target_entropy t per dimension (config sac_target_entropy): L_alpha uses log pi + t |A|;
+    # a target above the policy's entropy raises the temperature, below it lowers it
+    for above in (1.0, -1.0):
+        t = (entropy + above) / ACT
+        moved, mt = update(state, batch, batch, key, hparams("sac", target_entropy=t))
+        np.testing.assert_allclose(mt["alpha_loss"], -math.log(0.5) * np.mean(logp1 + t * ACT),
+                                   rtol=1e-4)
+        np.testing.assert_allclose(float(moved.log_alpha - state.log_alpha), 3e-4 * above,
+                                   rtol=1e-3)
 
 
 # ---- schedules -----------------------------------------------------------------------------------

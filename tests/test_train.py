@@ -594,6 +594,14 @@ def test_sac_temperature_may_be_fixed_but_not_negative():
         config_lib.validate(config_lib.from_dict({"agent": "sac", "sac_alpha_lr": -1e-3}))
     with pytest.raises(ValueError, match=r"actor_lr: must be positive.*0\.0"):
         config_lib.validate(config_lib.from_dict({"actor_lr": 0}))
+    # the target entropy per action dimension: any finite value below log 2 (the uniform's)
+    cfg = config_lib.from_dict({"agent": "sac", "sac_target_entropy": -0.25})
+    config_lib.validate(cfg)
+    from cqm_jax.trainer import hparams_from_config
+    assert float(hparams_from_config(cfg)["target_entropy"]) == -0.25
+    for bad in (0.7, float("nan")):
+        with pytest.raises(ValueError, match=r"sac_target_entropy: must be finite and below"):
+            config_lib.validate(config_lib.from_dict({"sac_target_entropy": bad}))
 
 
 def test_members_of_ablations_labels_and_values():

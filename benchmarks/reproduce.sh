@@ -9,8 +9,9 @@
 #       # one program, 20 members: full/seed0..3 and no_curriculum, no_graph, no_planning,
 #       # no_goal_convergence x 4 seeds (the switches are traced; paper Fig. 9)
 #
-# The commit in log.txt comes from git, or in a `git archive` of the tree (no .git, as the
-# device tool's copies) from benchmarks/COMMIT, which git archive fills in (export-subst).
+# The commit in log.txt comes from benchmarks/COMMIT where a `git archive` filled it in
+# (export-subst; the device calls extract one over the copied tree), else from git (session
+# 19: the device copy's .git read 9cac006 while the tree ran was 8db58a8, so the archive wins).
 # The run directory (checkpoints, TensorBoard) stays in /tmp; OUT gets log.txt (this script's
 # output, with the card), metrics.jsonl, config.json, summary.json, curves.png, diag.json,
 # diag.png, curves_redrawn.png: 8 files, the device tool's limit, so add nothing to OUT.
@@ -29,7 +30,7 @@ cd "$here"
 echo "reproduce.sh $preset seeds=$seeds limit=$limit extra: $* | $(date -u +%FT%TZ)"
 echo "card: $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 || true)" \
   "| jax $(python3 -c 'import jax; print(jax.__version__, jax.devices()[0].device_kind)' 2>/dev/null | tail -1)" \
-  "| commit $(git rev-parse --short HEAD 2>/dev/null || grep -v '^\$Format' benchmarks/COMMIT 2>/dev/null || echo '?')"
+  "| commit $(grep -v '^\$Format' benchmarks/COMMIT 2>/dev/null || git rev-parse --short HEAD 2>/dev/null || echo '?')"
 rc=0
 python3 -m cqm_jax.train --preset "$preset" --seeds "$seeds" --run-dir "$run" \
   --time-limit "$limit" --no-progress "$@" 2>&1 | grep --line-buffered -v "import warp\|import mujoco_warp" || rc=$?

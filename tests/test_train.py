@@ -594,7 +594,11 @@ def test_sac_temperature_may_be_fixed_but_not_negative():
         config_lib.validate(config_lib.from_dict({"agent": "sac", "sac_alpha_lr": -1e-3}))
     with pytest.raises(ValueError, match=r"actor_lr: must be positive.*0\.0"):
         config_lib.validate(config_lib.from_dict({"actor_lr": 0}))
-    # the target entropy per action dimension: any finite value below log 2 (the uniform's)
+
+
+def test_sac_target_entropy_below_log_2_reaches_the_agent_hparams():
+    """sac_target_entropy (per action dimension): any finite value below log 2 (the uniform's
+    on [-1, 1]) is accepted and reaches the agent as ``target_entropy``; others are refused."""
     cfg = config_lib.from_dict({"agent": "sac", "sac_target_entropy": -0.25})
     config_lib.validate(cfg)
     from cqm_jax.trainer import hparams_from_config

@@ -93,6 +93,7 @@ class Baseline:
     batch_size: int
     random_iterations: int
     future_cap: int
+    redraw_reached: int = 0  # agent batch only (buffer module doc); the graph critic's keeps 0
 
     def init(self, key: jax.Array) -> BaselineState:
         k_agent, k_run = jax.random.split(key)
@@ -243,7 +244,8 @@ class Baseline:
         def _step(state, step_key, i, static_actor=None):
             k_batch, k_graph, k_update = jax.random.split(step_key, 3)
             batch = self.buffer.sample_her(buffer_state, k_batch, batch_size,
-                                           hparams["her_ratio"], reward_fn, self.future_cap)
+                                           hparams["her_ratio"], reward_fn, self.future_cap,
+                                           self.redraw_reached)
             graph_batch = self.buffer.sample_her(buffer_state, k_graph, batch_size,
                                                  hparams["graph_her_ratio"], reward_fn,
                                                  self.future_cap)
@@ -299,7 +301,7 @@ class Baseline:
 
 def make_baseline(env, agent: Agent, buffer: Buffer, num_envs: int, updates_per_iter: int,
                   batch_size: int, random_iterations: int = 20,
-                  future_cap: int = DEFAULT_FUTURE_CAP) -> Baseline:
+                  future_cap: int = DEFAULT_FUTURE_CAP, redraw_reached: int = 0) -> Baseline:
     """Bind env, agent and buffer into the baseline loop; validates sizes on the host.
 
     Raises ValueError naming the field when a count is not a positive int (random_iterations
@@ -309,8 +311,10 @@ def make_baseline(env, agent: Agent, buffer: Buffer, num_envs: int, updates_per_
                         ("batch_size", batch_size), ("future_cap", future_cap)):
         if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
             raise ValueError(f"{name} must be a positive int, got {value!r}")
-    if not isinstance(random_iterations, int) or random_iterations < 0:
-        raise ValueError(f"random_iterations must be an int >= 0, got {random_iterations!r}")
+    for name, value in (("random_iterations", random_iterations),
+                        ("redraw_reached", redraw_reached)):
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise ValueError(f"{name} must be an int >= 0, got {value!r}")
     checks = (("buffer.horizon", buffer.horizon, "env.horizon", env.horizon),
               ("buffer.obs_size", buffer.obs_size, "env.observation_size", env.observation_size),
               ("buffer.action_size", buffer.action_size, "env.action_size", env.action_size),
@@ -323,7 +327,8 @@ def make_baseline(env, agent: Agent, buffer: Buffer, num_envs: int, updates_per_
         raise ValueError(f"num_envs={num_envs} exceeds buffer.n_episodes={buffer.n_episodes}")
     return Baseline(env=env, agent=agent, buffer=buffer, num_envs=num_envs,
                     updates_per_iter=updates_per_iter, batch_size=batch_size,
-                    random_iterations=random_iterations, future_cap=future_cap)
+                    random_iterations=random_iterations, future_cap=future_cap,
+                    redraw_reached=redraw_reached)
 
 
 __all__ = ["Baseline", "BaselineState", "Rollout", "default_baseline_hparams", "make_baseline"]

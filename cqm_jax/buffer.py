@@ -13,6 +13,15 @@ strictly in the future, at most `min(H, t + future_cap)`, so it never reads past
 recomputed for every sample with the env's own test, `reward_fn(o_{t+1}, g)` (0 reached, -1
 otherwise); there is no termination on success (the agents bootstrap always).
 
+Redrawing reached goals (ours, `redraw_reached = K > 0`; 0 is the paper's HER): a relabelled goal
+that the transition's own start `o_t` already reaches (`reward_fn(o_t, g) == 0`) teaches only that
+staying put is as good as anything, and when the agent barely moves (a random ant drifts about one
+unit in an episode, inside the success radius) nearly every future goal is of that kind. With K > 0
+the future time is drawn up to 1 + K times and the first draw the start does not reach is kept; when
+every draw is reached, the sample keeps the goal it was conditioned on (no relabel). The trainer
+applies it to the agent's batch only: the graph critic keeps its short, reached-at-once pairs, which
+make its distances.
+
 Why not flashbax (0.1.3, on PyPI): its trajectory buffer appends along one time axis with no
 episode boundaries and samples fixed-length sequences, so a future lookup of up to 150 steps would
 mean sampling 151-step windows per transition (about 150x the memory traffic of the two gathers
@@ -125,21 +134,27 @@ class Buffer:
         her_ratio,
         reward_fn: Callable,
         future_cap: int = DEFAULT_FUTURE_CAP,
+        redraw_reached: int = 0,
     ) -> Batch:
         """Sample `batch_size` transitions uniformly over the filled ones, HER-relabelled.
 
         Episodes all have length H, so uniform over transitions = uniform episode in [0, size)
         times uniform t in [0, H). `her_ratio` may be a traced scalar. The buffer must hold at
         least one episode (sampling an empty buffer returns the zeros of slot 0).
+        `redraw_reached` (static int >= 0): redraws of a relabelled goal the start already
+        reaches (module doc).
         """
         return self.sample_her_with_indices(
-            state, key, batch_size, her_ratio, reward_fn, future_cap)[0]
+            state, key, batch_size, her_ratio, reward_fn, future_cap, redraw_reached)[0]
 
     def sample_her_with_indices(self, state, key, batch_size, her_ratio, reward_fn,
-                                future_cap: int = DEFAULT_FUTURE_CAP):
+                                future_cap: int = DEFAULT_FUTURE_CAP, redraw_reached: int = 0):
         """`sample_her`, also returning the draws: (batch, episode, t, future_t, relabelled)."""
         ep, t, future_t, relabel = _her_draws(key, batch_size, state.size, self.horizon,
                                               her_ratio, future_cap)
+        future_t, relabel = _redraw_reached(
+            key, redraw_reached, state.obs[ep, t], lambda time: state.obs[ep, time],
+            reward_fn, t, future_t, relabel, self.horizon, future_cap)
 
         next_obs = state.obs[ep, t + 1]
         goal = jnp.where(relabel[:, None], state.obs[ep, future_t], state.goals[ep, t])
@@ -226,15 +241,18 @@ class ImageBuffer:
             size=jnp.minimum(state.size + n_new, self.n_episodes))
 
     def sample_her(self, state, key, batch_size, her_ratio, reward_fn,
-                   future_cap: int = DEFAULT_FUTURE_CAP) -> ImageBatch:
+                   future_cap: int = DEFAULT_FUTURE_CAP, redraw_reached: int = 0) -> ImageBatch:
         """As `Buffer.sample_her`; ``reward_fn(next_state, goal_state)`` reads the states."""
         return self.sample_her_with_indices(
-            state, key, batch_size, her_ratio, reward_fn, future_cap)[0]
+            state, key, batch_size, her_ratio, reward_fn, future_cap, redraw_reached)[0]
 
     def sample_her_with_indices(self, state, key, batch_size, her_ratio, reward_fn,
-                                future_cap: int = DEFAULT_FUTURE_CAP):
+                                future_cap: int = DEFAULT_FUTURE_CAP, redraw_reached: int = 0):
         ep, t, future_t, relabel = _her_draws(key, batch_size, state.size, self.horizon,
                                               her_ratio, future_cap)
+        future_t, relabel = _redraw_reached(
+            key, redraw_reached, state.states[ep, t], lambda time: state.states[ep, time],
+            reward_fn, t, future_t, relabel, self.horizon, future_cap)
         pick = lambda rel, fut, own: jnp.where(
             rel.reshape(rel.shape + (1,) * (fut.ndim - 1)), fut, own)
         goal = pick(relabel, state.obs[ep, future_t], state.goal[ep])
@@ -267,13 +285,39 @@ def _her_draws(key, batch_size, size, h, her_ratio, future_cap):
     key_ep, key_t, key_her, key_future = jax.random.split(key, 4)
     ep = jax.random.randint(key_ep, (batch_size,), 0, jnp.maximum(size, 1))
     t = jax.random.randint(key_t, (batch_size,), 0, h)
-    # Future index t + 1 + floor(U * min(H - t, cap)), in [t + 1, min(H, t + cap)]; the
-    # minimum guards against U rounding up to 1 in float32.
-    span = jnp.minimum(h - t, future_cap)
-    u = jax.random.uniform(key_future, (batch_size,))
-    future_t = t + 1 + jnp.minimum(jnp.floor(u * span).astype(jnp.int32), span - 1)
+    future_t = _future_times(key_future, (batch_size,), t, h, future_cap)
     relabel = jax.random.uniform(key_her, (batch_size,)) < her_ratio
     return ep, t, future_t, relabel
+
+
+def _future_times(key, shape, t, h, future_cap):
+    """HER future times t + 1 + floor(U * min(H - t, cap)), in [t + 1, min(H, t + cap)], for U
+    of ``shape`` (leading axes broadcast against t); the minimum guards against U rounding up to
+    1 in float32."""
+    span = jnp.minimum(h - t, future_cap)
+    u = jax.random.uniform(key, shape)
+    return t + 1 + jnp.minimum(jnp.floor(u * span).astype(jnp.int32), span - 1)
+
+
+def _redraw_reached(key, tries, start, lookup, reward_fn, t, future_t, relabel, h, future_cap):
+    """Keep the first of ``future_t`` and ``tries`` fresh future times whose goal ``lookup(time)``
+    the start does not reach; where all are reached, drop the relabel (module doc)."""
+    if not isinstance(tries, int) or isinstance(tries, bool) or tries < 0:
+        raise ValueError(f"redraw_reached must be an int >= 0, got {tries!r}")
+    if tries == 0:
+        return future_t, relabel
+    batch = future_t.shape[0]
+    # fold_in: a stream apart from _her_draws' split of the same key, whose draws stay as they are
+    redraws = _future_times(jax.random.fold_in(key, 1), (tries, batch), t, h, future_cap)
+    times = jnp.concatenate([future_t[None], redraws])
+    goals = jax.vmap(lookup)(times)  # (1 + tries, B, d)
+    starts = jnp.broadcast_to(start, goals.shape)
+    reached = jnp.asarray(reward_fn(starts.reshape((-1,) + goals.shape[2:]),
+                                    goals.reshape((-1,) + goals.shape[2:])), jnp.float32)
+    unreached = reached.reshape(times.shape) < -0.5
+    first = jnp.argmax(unreached, axis=0)
+    chosen = jnp.take_along_axis(times, first[None], axis=0)[0]
+    return chosen, relabel & jnp.any(unreached, axis=0)
 
 
 def make_image_buffer(capacity: int, horizon: int, image_shape, state_size: int,

@@ -60,6 +60,10 @@ class Config:
     target_every: int = 10
     random_episodes: int = 20  # initial random rollouts (per seed, over all its envs)
     her_future_cap: int = 150
+    # Redraws of a relabelled agent goal that the transition's start already reaches (ours; 0:
+    # the paper's HER). A still agent's future goals are all reached at once, so they teach
+    # standing still; cqm_jax/buffer.py's module doc has the rule. Static (sets shapes).
+    her_redraw_reached: int = 0
     # how each iteration's agent updates decide the actor step (same updates either way):
     # "unrolled" scans blocks of actor_every updates, the actor fixed at trace time; "cond" uses
     # a lax.cond per update. H200, PointNMaze: 0.375 vs 0.552 ms per update
@@ -360,6 +364,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
               "landmark_candidates"):
         need(getattr(cfg, f) > 0, f, "must be a positive integer")
     need(cfg.random_episodes >= 0, "random_episodes", "must be >= 0")
+    need(cfg.her_redraw_reached >= 0, "her_redraw_reached", "must be >= 0")
     need(cfg.horizon >= 0, "horizon", "must be >= 0 (0: the env's own)")
     need(len(cfg.encoder_strides) > 0 and all(v > 0 for v in cfg.encoder_strides),
          "encoder_strides", "needs positive strides")

@@ -738,6 +738,7 @@ def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:
         buffer = make_buffer(cfg.buffer_size, env.horizon, env.observation_size, env.action_size)
         vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, cfg.vq_hidden)
     baseline = make_baseline(env, agent, buffer, cfg.num_envs, sizes["updates_per_iter"],
-                             cfg.batch_size, sizes["random_iters"], cfg.her_future_cap)
+                             cfg.batch_size, sizes["random_iters"], cfg.her_future_cap,
+                             cfg.her_redraw_reached)
     return Trainer(cfg=cfg, env=env, agent=agent, buffer=buffer, vq=vq, baseline=baseline,
                    sizes=sizes, n_members=n_members or cfg.seeds, image=image)

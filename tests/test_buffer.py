@@ -141,3 +141,44 @@ def test_vmap_over_seeds_and_uint8_obs():
     for i in range(n_seeds):
         assert set(np.unique(ep[i]) - i) <= {0, 10}
     assert np.all(np.asarray(batches.goal[0, :, 2]) == int(abs(STORED_GOAL_MARK) * 10))
+
+
+def test_redraw_reached_keeps_unreached_goals_and_drops_still_episodes():
+    """her_redraw_reached: a relabelled goal the start already reaches is redrawn; an episode
+    that never leaves the radius keeps its own goal; the draws of the paper's rule stay."""
+    buf = make_buffer(capacity=4 * H, horizon=H, obs_size=OBS, action_size=ACT)
+    obs, actions, goals = episodes(0, 2, jax.random.PRNGKey(7))
+    steps = jnp.arange(H + 1, dtype=jnp.float32)
+    still = jnp.zeros((H + 1, 2))  # episode 0 stands at the origin
+    moving = jnp.stack([0.4 * steps, jnp.zeros(H + 1)], axis=-1)  # episode 1: 0.4 a step along x
+    obs = obs.at[:, :, :2].set(jnp.stack([still, moving]))
+    state = buf.add(buf.init(), obs, actions, goals)
+    n, key = 20_000, jax.random.PRNGKey(8)
+    plain = buf.sample_her_with_indices(state, key, n, 1.0, reward_fn)
+    batch, ep, t, future_t, relabel = jax.jit(
+        lambda k: buf.sample_her_with_indices(state, k, n, 1.0, reward_fn, redraw_reached=3))(key)
+    ep, t, future_t, relabel = map(np.asarray, (ep, t, future_t, relabel))
+    # episode, time and the first future draw are the paper rule's own
+    np.testing.assert_array_equal(ep, plain[1])
+    np.testing.assert_array_equal(t, plain[2])
+    goal = np.asarray(batch.goal)
+    start_reached = np.asarray(reward_fn(batch.obs, batch.goal)) == 0.0
+    # no relabelled goal is reached at the start; the still episode is never relabelled
+    assert not np.any(start_reached & relabel)
+    assert not np.any(relabel[ep == 0]) and np.all(goal[ep == 0, 2] == STORED_GOAL_MARK)
+    np.testing.assert_array_equal(goal[relabel], np.asarray(obs)[ep[relabel], future_t[relabel]])
+    assert np.all(future_t[relabel] >= t[relabel] + 2)  # offset 1 (0.4 away) is reached
+    # moving episode: t = H - 1 (whose one future step is reached) keeps its goal; elsewhere a
+    # sample keeps it only when all 4 draws are offset 1, chance (1 / (H - t))^4
+    mov = ep == 1
+    assert not np.any(relabel[mov & (t == H - 1)])
+    rest = mov & (t < H - 1)
+    expected = np.sum((1.0 / (H - t[rest])) ** 4)
+    assert abs(np.sum(~relabel[rest]) - expected) < 5 * np.sqrt(expected) + 1
+    first_offset1 = mov & (np.asarray(plain[3]) == t + 1) & relabel
+    assert first_offset1.sum() > 100 and np.all(future_t[first_offset1] > t[first_offset1] + 1)
+    kept = mov & (np.asarray(plain[3]) > t + 1)
+    np.testing.assert_array_equal(future_t[kept], np.asarray(plain[3])[kept])
+    for bad in (-1, True, 1.5):
+        with pytest.raises(ValueError, match="redraw_reached"):
+            buf.sample_her(state, key, 8, 1.0, reward_fn, redraw_reached=bad)

@@ -436,6 +436,30 @@ def test_sac_init_alpha_sets_the_initial_temperature(env):
         np.testing.assert_allclose(float(log_alpha), math.log(value), rtol=1e-6)
 
 
+def test_her_redraw_reached_reaches_the_agent_batch_only(env):
+    """``her_redraw_reached`` is bound into the loop, which passes it to the agent's batch
+    and not to the graph critic's (cqm_jax/buffer.py's module doc)."""
+    tr = make_train(CFG.replace(her_redraw_reached=2), env, 1)
+    assert tr.baseline.redraw_reached == 2 and make_train(CFG, env, 1).baseline.redraw_reached == 0
+    seen = []
+
+    class Spy:  # records the redraw count of each sample_her call of one update step
+        def __getattr__(self, name):
+            return getattr(tr.buffer, name)
+
+        def sample_her(self, *args, **kwargs):
+            seen.append(args[6] if len(args) > 6 else kwargs.get("redraw_reached", 0))
+            return tr.buffer.sample_her(*args, **kwargs)
+
+    from cqm_jax.trainer import hparams_from_config
+    spied = dataclasses.replace(tr.baseline, buffer=Spy())
+    agent_state = tr.agent.init(jax.random.key(0))
+    jax.eval_shape(lambda a, b: spied.update_steps(a, b, jax.random.key(1),
+                                                   hparams_from_config(tr.cfg), 1, CFG.batch_size),
+                   agent_state, tr.buffer.init())
+    assert seen == [2, 0], seen
+
+
 def test_stored_landmarks_are_buffer_observations_of_their_codes(trainer):
     """``stored_landmarks`` on: every graph node is a VQ-buffer observation that quantises
     (under the rebuilt codebook) to the node's code, and graph_start is o_0 itself; off: every
@@ -675,6 +699,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(num_envs=-3), "num_envs", "-3"),
     (dict(batch_size=0), "batch_size", "0"),
     (dict(env_steps=-10), "env_steps", "-10"),
+    (dict(her_redraw_reached=-2), "her_redraw_reached", "-2"),
     (dict(hidden=(16, -4)), "hidden", "-4"),
     (dict(env="NoSuchMaze"), "env", "NoSuchMaze"),
     (dict(batch_size=4000), "batch_size", "4000"),  # > buffer_size 3000

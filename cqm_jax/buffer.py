@@ -312,9 +312,9 @@ def _redraw_reached(key, tries, start, lookup, reward_fn, t, future_t, relabel, 
     times = jnp.concatenate([future_t[None], redraws])
     goals = jax.vmap(lookup)(times)  # (1 + tries, B, d)
     starts = jnp.broadcast_to(start, goals.shape)
-    reached = jnp.asarray(reward_fn(starts.reshape((-1,) + goals.shape[2:]),
-                                    goals.reshape((-1,) + goals.shape[2:])), jnp.float32)
-    unreached = reached.reshape(times.shape) < -0.5
+    reward = jnp.asarray(reward_fn(starts.reshape((-1,) + goals.shape[2:]),
+                                   goals.reshape((-1,) + goals.shape[2:])), jnp.float32)
+    unreached = reward.reshape(times.shape) < -0.5  # -1: not reached (0 reached)
     first = jnp.argmax(unreached, axis=0)
     chosen = jnp.take_along_axis(times, first[None], axis=0)[0]
     return chosen, relabel & jnp.any(unreached, axis=0)

@@ -106,6 +106,16 @@ def test_image_buffer_keeps_states_with_images_and_rewards_from_states():
     # rewards from the states
     np.testing.assert_allclose(b.reward, -np.abs(b.next_state[:, 0] - b.goal_state[:, 0]))
     assert calls and calls[0][-1] == 6
+    # her_redraw_reached on states: with "reached" = within 1.5 in x, a relabelled goal is at
+    # least 2 steps ahead of its start, and the last step of an episode is never relabelled
+    near = lambda achieved, goal: (jnp.abs(achieved[:, 0] - goal[:, 0]) < 1.5) - 1.0
+    rb, _, rt, rfut, rrel = jax.tree.map(np.asarray, buf.sample_her_with_indices(
+        st, jax.random.key(2), 512, 1.0, near, 3, redraw_reached=2))
+    assert 0.5 < rrel.mean() < 1.0 and not rrel[rt == h - 1].any()
+    assert (rb.goal_state[rrel, 0] - rb.obs_state[rrel, 0] >= 2).all()
+    np.testing.assert_array_equal(rb.goal[rrel, 0, 0, 0],
+                                  (rb.goal_state[rrel, 0] % 251).astype(np.uint8))
+    assert (rb.goal_state[~rrel, 0] >= 10_000).all()
     # the oldest two episodes were overwritten; recent sampling reads the last episodes only
     assert (b.obs_state[:, 0] >= 100).all()
     imgs, states = buf.sample_recent(st, jax.random.key(1), 200, n_recent_episodes=2)

@@ -14,7 +14,6 @@ ant with small actions applies no torque, one with large ones braces. Ant envs o
 from __future__ import annotations
 
 import argparse
-import os
 
 import numpy as np
 
@@ -24,20 +23,13 @@ def main(argv=None) -> None:
     ap.add_argument("run_dir")
     args = ap.parse_args(argv)
 
-    import jax
+    from cqm_jax.train import load_run_config, open_run, restore_run_state
 
-    from cqm_jax import checkpoint as ckpt
-    from cqm_jax.train import load_run_config, make_env, members_of
-    from cqm_jax.trainer import make_train
-
-    cfg, sweeps, ablations = load_run_config(args.run_dir)
-    if not cfg.env.startswith("Ant"):
-        ap.error(f"ant envs only, the run is {cfg.env}")
-    labels, _ = members_of(cfg, sweeps, ablations)
-    env = make_env(cfg)
-    trainer = make_train(cfg, env, n_members=len(labels))
-    state, _ = ckpt.restore(os.path.join(args.run_dir, "checkpoints"),
-                            jax.eval_shape(trainer.init, jax.random.key(cfg.seed)))
+    env_name = load_run_config(args.run_dir)[0].env
+    if not env_name.startswith("Ant"):
+        ap.error(f"ant envs only, the run is {env_name}")
+    cfg, labels, _, _, trainer = open_run(args.run_dir)
+    state, _ = restore_run_state(args.run_dir, trainer)
     buf = state.members.buffer
     obs, act, insert, size = (np.asarray(v) for v in (buf.obs, buf.actions, buf.insert_pos,
                                                        buf.size))

@@ -269,20 +269,13 @@ def main():
 
     import jax
 
-    from cqm_jax import checkpoint as ckpt
     from cqm_jax.plots import draw_maze
-    from cqm_jax.train import load_run_config, make_env, members_of
-    from cqm_jax.trainer import make_train
+    from cqm_jax.train import open_run, restore_run_state
 
-    cfg, sweeps, ablations = load_run_config(args.run_dir)
-    labels, hp = members_of(cfg, sweeps, ablations)
-    env = make_env(cfg)  # image side and horizon overrides of the config
-    trainer = make_train(cfg, env, n_members=len(labels))
+    cfg, labels, hp, env, trainer = open_run(args.run_dir)
     if cutoffs and trainer.image:
         ap.error(f"--recut: state envs only (the graph of {cfg.env} is over image embeddings)")
-    key = jax.random.key(cfg.seed)
-    state, prog = ckpt.restore(os.path.join(args.run_dir, "checkpoints"),
-                               jax.eval_shape(trainer.init, key))
+    state, prog = restore_run_state(args.run_dir, trainer)
     probe_xy, probe_len = (np.zeros((0, 2), np.float32), np.zeros((0,), np.float32)) \
         if trainer.image else path_probes_xy(env.spec)
     f = jax.jit(jax.vmap(lambda m, h: inspect_member(trainer, m, h, jax.random.PRNGKey(7),

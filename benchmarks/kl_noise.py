@@ -48,20 +48,14 @@ def main():
 
     import jax
 
-    from cqm_jax import checkpoint as ckpt
-    from cqm_jax.train import load_run_config, make_env, members_of
-    from cqm_jax.trainer import make_train
+    from cqm_jax.train import open_run, restore_run_state
 
-    cfg, sweeps, ablations = load_run_config(args.run_dir)
+    cfg, labels, hp, env, trainer = open_run(args.run_dir)
     sizes = sorted(set(sizes) | {cfg.kde_samples})  # always the run's own sample count
     kde_repeats = sorted(set(kde_repeats) | {cfg.kde_repeats})  # and its own repeats
-    labels, hp = members_of(cfg, sweeps, ablations)
-    env = make_env(cfg)
-    trainer = make_train(cfg, env, n_members=len(labels))
     if trainer.image:
         raise ValueError(f"run_dir: {args.run_dir!r} is an image run; this script reads state runs")
-    state, _ = ckpt.restore(os.path.join(args.run_dir, "checkpoints"),
-                            jax.eval_shape(trainer.init, jax.random.key(cfg.seed)), step=args.step)
+    state, _ = restore_run_state(args.run_dir, trainer, step=args.step)
     rows_in_buffer = int(state.members.vq_buffer.obs.shape[1] * state.members.vq_buffer.obs.shape[2])
     if max(sizes) > rows_in_buffer:
         raise ValueError(f"--samples: {max(sizes)} exceeds the VQ buffer's {rows_in_buffer} rows")

@@ -206,6 +206,22 @@ def load_run_config(run_dir: str):
     return cfg, sweeps, bool(saved.get("ablations", False))
 
 
+def open_run(run_dir: str):
+    """(config, member labels, member hparams, env, trainer) of a run directory, built as
+    ``run`` built them: what the scripts that read a finished run start from."""
+    cfg, sweeps, ablations = load_run_config(run_dir)
+    labels, hp = members_of(cfg, sweeps, ablations)
+    env = make_env(cfg)  # image side and horizon overrides of the config
+    return cfg, labels, hp, env, make_train(cfg, env, n_members=len(labels))
+
+
+def restore_run_state(run_dir: str, trainer, step: int | None = None):
+    """``(state, progress)`` of a run's checkpoint (default: the latest), restored only into
+    the structure ``trainer.init`` makes (``checkpoint.restore`` refuses any other)."""
+    return ckpt.restore(os.path.join(run_dir, "checkpoints"),
+                        jax.eval_shape(trainer.init, jax.random.key(trainer.cfg.seed)), step=step)
+
+
 # the parser's arguments besides the config fields that a resume cannot take
 _RESUME_FIXED = ("preset", "sweep", "ablations", "run_dir")
 

@@ -38,7 +38,7 @@ def compiled_chunk(tr, hp, key):
     from cqm_jax import sharding
 
     init_fn, chunk_fn, hp, _, _ = sharding.shard_train(tr, key, hp)
-    state = init_fn(key)
+    state = init_fn(key, hp)
     t = time.perf_counter()
     compiled = chunk_fn.lower(state, hp).compile()
     return compiled, state, hp, time.perf_counter() - t

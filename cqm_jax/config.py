@@ -22,7 +22,7 @@ CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file
 
 # Scalars that may be traced (and swept with vmap). Everything else is static.
 TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "policy_noise",
-          "noise_clip", "action_l2", "sac_alpha_lr", "sac_target_entropy", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
+          "noise_clip", "action_l2", "sac_init_alpha", "sac_alpha_lr", "sac_target_entropy", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
           "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only", "early_resample",
           "vq_data_init", "start_landmark", "recent_counts", "waypoint_radius", "curriculum", "use_graph",
           "planning", "goal_convergence", "norm_from_rollouts", "stored_landmarks",
@@ -92,11 +92,12 @@ class Config:
     encoder_features: int = 50
     encoder_filters: int = 32
     encoder_strides: tuple = (2, 2, 2, 1)
-    # SAC's temperature at initialisation (ours; static: it sets the initial log-alpha, which
-    # then adapts at sac_alpha_lr towards entropy -action_size). The paper gives none; 1.0 is
+    # --- agent (traced)
+    # SAC's temperature at initialisation (ours; traced since session 21, so held temperatures
+    # sweep in one program: it sets each member's initial log-alpha, which then adapts at
+    # sac_alpha_lr towards entropy -action_size). The paper gives none; 1.0 is
     # Stable-Baselines3's "auto" start (CURROT's SAC), pytorch_sac starts at 0.1.
     sac_init_alpha: float = 1.0
-    # --- agent (traced)
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
     tau: float = 0.005  # Polyak 0.995

@@ -61,7 +61,7 @@ FIELD_HELP = {
     "random_eps": "TD3 share of uniform-random actions", "policy_noise": "TD3 target-policy noise",
     "noise_clip": "TD3 target-noise clip",
     "action_l2": "TD3 actor action L2 penalty", "sac_alpha_lr": "SAC temperature learning rate",
-    "sac_init_alpha": "SAC temperature at initialisation (ours, static; 1.0 as SB3's auto)",
+    "sac_init_alpha": "SAC temperature at initialisation (ours; sweepable; 1.0 as SB3's auto)",
     "sac_target_entropy": "SAC target entropy per action dimension (ours; -1: -|A|)",
     "her_ratio": "HER relabel ratio, agent critic", "graph_her_ratio": "HER ratio, graph critic",
     "num_codes": "VQ-VAE codebook size k", "code_dim": "VQ-VAE code dimension",
@@ -414,7 +414,7 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
     else:
         # placed like a restored state (shard_train's init_fn), so both lower to the same
         # program (no recompile on resume, and a persistent compilation cache serves either)
-        state = init_fn(key)
+        state = init_fn(key, hp)
         start, rows_all = 0, []
         open(metrics_path, "w").close()
         ckpt.write_json_atomic(os.path.join(run_dir, "config.json"),

@@ -138,6 +138,7 @@ class RunState:
 def hparams_from_config(cfg: Config) -> dict:
     """The traced scalars of a config as float32 (names as the agent expects them)."""
     hp = {name: jnp.float32(getattr(cfg, name)) for name in TRACED}
+    hp["init_alpha"] = hp.pop("sac_init_alpha")
     hp["alpha_lr"] = hp.pop("sac_alpha_lr")
     hp["target_entropy"] = hp.pop("sac_target_entropy")
     return hp
@@ -197,8 +198,12 @@ class Trainer:
         algo = MATMUL_PRECISIONS[self.cfg.matmul_precision]
         return contextlib.nullcontext() if algo is None else jax.default_matmul_precision(algo)
 
-    def init(self, key: jax.Array) -> RunState:
+    def init(self, key: jax.Array, hparams: dict | None = None) -> RunState:
         """Members from one root key: member i gets ``fold_in(key, i mod cfg.seeds)``.
+
+        ``hparams`` (the stacked member hyperparameters, optional): SAC members then start at
+        their own temperature ``hparams["init_alpha"]`` (a ``sac_init_alpha`` sweep); without
+        it every member starts at ``cfg.sac_init_alpha``. Nothing else of the state reads them.
 
         Members are ordered point-major (``train.members_of``: every seed of the first sweep
         point or ablation group, then of the next), so ``seed s`` of every point starts from the
@@ -209,6 +214,10 @@ class Trainer:
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(seed)
         with self.precision():
             members = jax.vmap(self.init_member)(keys)
+        if hparams is not None and self.agent.kind == "sac":
+            log_alpha = jnp.log(jnp.broadcast_to(jnp.asarray(hparams["init_alpha"], jnp.float32),
+                                                 members.agent.log_alpha.shape))
+            members = members.replace(agent=members.agent.replace(log_alpha=log_alpha))
         return RunState(members=members, iteration=jnp.int32(0), env_steps=jnp.int32(0))
 
     @property

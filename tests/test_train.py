@@ -428,12 +428,29 @@ def test_eq5_picks_use_the_recent_counts(trainer, run_a, restore):
 
 
 def test_sac_init_alpha_sets_the_initial_temperature(env):
-    """``sac_init_alpha`` reaches the agent: a fresh SAC state starts at that temperature."""
+    """``sac_init_alpha`` reaches the agent: a fresh SAC state starts at that temperature, per
+    member under a sweep."""
     for value in (1.0, 0.1):
         tr = make_train(CFG.replace(agent="sac", sac_init_alpha=value), env, 1)
         log_alpha = tr.agent.init(jax.random.key(0)).log_alpha
         assert log_alpha.shape == ()
         np.testing.assert_allclose(float(log_alpha), math.log(value), rtol=1e-6)
+    # traced: a sweep gives each member its own start (train.run passes the member hparams to
+    # init); without them every member starts at the config's value; TD3 ignores them
+    cfg = CFG.replace(agent="sac", seeds=1, sac_init_alpha=0.5)
+    labels, hp = train.members_of(cfg, train.parse_sweeps(["sac-init-alpha=0.1,0.02"]))
+    assert labels == ["sac_init_alpha=0.1/seed0", "sac_init_alpha=0.02/seed0"]
+    tr = make_train(cfg, env, len(labels))
+    init = jax.jit(tr.init)
+    np.testing.assert_allclose(np.exp(init(jax.random.key(0), hp).members.agent.log_alpha),
+                               [0.1, 0.02], rtol=1e-6)
+    np.testing.assert_allclose(np.exp(init(jax.random.key(0)).members.agent.log_alpha),
+                               [0.5, 0.5], rtol=1e-6)
+    td3 = make_train(cfg.replace(agent="td3"), env, len(labels))
+    np.testing.assert_allclose(jax.jit(td3.init)(jax.random.key(0), hp).members.agent.log_alpha,
+                               [math.log(0.5)] * 2, rtol=1e-6)
+    with pytest.raises(ValueError, match=r"sac_init_alpha.*0\.0"):
+        train.members_of(cfg, train.parse_sweeps(["sac_init_alpha=0.1,0"]))
 
 
 def test_her_redraw_reached_reaches_the_agent_batch_only(env):

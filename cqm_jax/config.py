@@ -22,11 +22,11 @@ CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file
 
 # Scalars that may be traced (and swept with vmap). Everything else is static.
 TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "policy_noise",
-          "noise_clip", "action_l2", "sac_init_alpha", "sac_alpha_lr", "sac_target_entropy", "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa",
-          "goal_noise", "eta_eps", "kde_bandwidth", "reachable_only", "early_resample",
-          "vq_data_init", "start_landmark", "recent_counts", "waypoint_radius", "curriculum", "use_graph",
-          "planning", "goal_convergence", "norm_from_rollouts", "stored_landmarks",
-          "graph_reach_terminal")
+          "noise_clip", "action_l2", "sac_init_alpha", "sac_alpha_lr", "sac_target_entropy",
+          "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa", "goal_noise", "eta_eps",
+          "kde_bandwidth", "reachable_only", "early_resample", "vq_data_init", "start_landmark",
+          "recent_counts", "waypoint_radius", "curriculum", "use_graph", "planning",
+          "goal_convergence", "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.

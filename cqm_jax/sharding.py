@@ -56,8 +56,9 @@ def shard_train(trainer, key, hparams, devices=None, compiler_options=None):
     Returns ``(init_fn, chunk_fn, hparams, state_sh, mesh)``: ``init_fn(key, hparams)`` builds
     the state already placed by ``state_sh`` (committed, as a restored checkpoint is, so a fresh
     and a resumed state reach ``chunk_fn`` alike: one trace, one compile; ``hparams`` optional,
-    see ``Trainer.init``); ``chunk_fn(state, hparams)`` keeps it so (the state is donated). ``compiler_options``: XLA options for
-    ``chunk_fn`` (``jax.jit``'s, e.g. ``{"xla_backend_optimization_level": 3}``).
+    see ``Trainer.init``); ``chunk_fn(state, hparams)`` keeps it so (the state is donated).
+    ``compiler_options``: XLA options for ``chunk_fn`` (``jax.jit``'s, e.g.
+    ``{"xla_backend_optimization_level": 3}``).
     """
     if compiler_options is not None and not isinstance(compiler_options, dict):
         raise ValueError(f"compiler_options: must be a dict or None, got {compiler_options!r}")

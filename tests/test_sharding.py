@@ -1,22 +1,44 @@
 """Members sharded over several (fake CPU) devices train exactly as on one device.
 
-Runs in a subprocess with ``--xla_force_host_platform_device_count=2`` (the flag must be set
-before JAX starts): the tiny config with 2 seeds, 2 chunks on a 2-device mesh, checkpointed and
-resumed, against the same run on 1 device, in one process; and, on the 2-device mesh, a chunk
-in which only member 1's learning rates change, which must leave member 0 bitwise as it was.
+The 2-device side runs in a subprocess with ``--xla_force_host_platform_device_count=2`` (the
+flag must be set before JAX starts): the tiny config with 2 seeds, 2 chunks on a 2-device mesh,
+checkpointed and resumed in between; and, on that mesh, a chunk in which only member 1's
+learning rates change, which must leave member 0 bitwise as it was. The 1-device reference (the
+same 2 chunks, unpartitioned) runs in the test's own process while the subprocess works: it is
+the program ``tests/test_train.py`` and the quickstart notebook compile (tiny, 2 seeds), so it
+comes from ``shared_jit``'s trainers or the persistent compilation cache instead of a second
+compile in the subprocess (which took ~45 s of this test's ~115 s, session 23).
 """
 
 import json
+import inspect
 import os
 import subprocess
 import sys
 import textwrap
 
+import jax
+import numpy as np
 import pytest
 
-from cqm_jax import sharding
+import envs_mjx
+from cqm_jax import config, sharding, train
+from shared_jit import shared_make_train, shared_shard_train
 
-SCRIPT = textwrap.dedent("""
+CFG = config.load_preset("tiny").replace(seeds=2)
+
+
+def summarise(state, met, mesh):
+    """What the two sides compare: placement, the chunk's q_mean and success, the critics' sum."""
+    leaf = state.members.agent.critic_params
+    devs = {d.id for x in jax.tree.leaves(leaf) for d in x.sharding.device_set}
+    return {"mesh": int(mesh.devices.size), "state_devices": sorted(devs),
+            "q_mean": np.asarray(met["q_mean"]).tolist(),
+            "critic_sum": float(sum(np.asarray(x, np.float64).sum() for x in jax.tree.leaves(leaf))),
+            "success": np.asarray(met["train_success_any"]).tolist()}
+
+
+SCRIPT = textwrap.dedent(inspect.getsource(summarise)) + textwrap.dedent("""
     import json, sys, os
     import jax, numpy as np
     from cqm_jax import config, train, checkpoint, sharding
@@ -31,24 +53,14 @@ SCRIPT = textwrap.dedent("""
     labels, hp = train.members_of(cfg, {})
     key = jax.random.key(cfg.seed)
     res = {"n_devices": len(jax.devices())}
-    for n_dev in (2, 1):
-        init_fn, chunk_fn, hp_d, state_sh, mesh = sharding.shard_train(tr, key, hp, jax.devices()[:n_dev])
-        if n_dev == 2:
-            two_fns = (init_fn, chunk_fn, hp_d)
-        state = init_fn(key)  # committed: both chunks run one compiled program
-        state, _ = chunk_fn(state, hp_d)
-        if n_dev == 2:  # sharded save and restore in between
-            checkpoint.save(out + "/ckpt", 1, state, {"chunk": 1, "rows": 0})
-            state, _ = checkpoint.restore(out + "/ckpt", jax.eval_shape(tr.init, key), shardings=state_sh)
-        state, met = chunk_fn(state, hp_d)
-        leaf = state.members.agent.critic_params
-        devs = {d.id for x in jax.tree.leaves(leaf) for d in x.sharding.device_set}
-        res[n_dev] = {"mesh": int(mesh.devices.size), "state_devices": sorted(devs),
-           "q_mean": np.asarray(met["q_mean"]).tolist(),
-           "critic_sum": float(sum(np.asarray(x, np.float64).sum() for x in jax.tree.leaves(leaf))),
-           "success": np.asarray(met["train_success_any"]).tolist()}
+    init_fn, chunk_fn, hp_d, state_sh, mesh = sharding.shard_train(tr, key, hp, jax.devices()[:2])
+    state = init_fn(key)  # committed: both chunks run one compiled program
+    state, _ = chunk_fn(state, hp_d)
+    checkpoint.save(out + "/ckpt", 1, state, {"chunk": 1, "rows": 0})  # sharded save, restore
+    state, _ = checkpoint.restore(out + "/ckpt", jax.eval_shape(tr.init, key), shardings=state_sh)
+    state, met = chunk_fn(state, hp_d)
+    res["2"] = summarise(state, met, mesh)
     # independence, bitwise: member 1's learning rates scaled changes nothing of member 0
-    init_fn, chunk_fn, hp_d = two_fns  # compiled above: no new trace or compile
     member0 = lambda st: [np.asarray(x[0]) for x in jax.tree.leaves(st.members.agent.critic_params)]
     base, _ = chunk_fn(init_fn(key), hp_d)
     hp_p = {k: (v.at[1].multiply(10.0) if k in ("critic_lr", "actor_lr") else v) for k, v in hp_d.items()}
@@ -61,6 +73,17 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
+def _one_device(key):
+    """The unpartitioned reference: 2 chunks of the tiny 2-seed trainer on this process's one
+    device, with the trainer and jitted functions ``shared_jit`` shares with test_train."""
+    tr = shared_make_train(CFG, envs_mjx.make(CFG.env), CFG.seeds)
+    init_fn, chunk_fn, hp_d, _, mesh = shared_shard_train(tr, key, train.members_of(CFG, {})[1])
+    assert mesh.devices.size == 1
+    state, _ = chunk_fn(init_fn(key), hp_d)
+    state, met = chunk_fn(state, hp_d)
+    return summarise(state, met, mesh)
+
+
 def _run(tmp_path):
     out = tmp_path
     # keep the flags conftest set (the CPU backend's optimisation level): replacing them made
@@ -68,10 +91,20 @@ def _run(tmp_path):
     flags = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
     env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(out)], env=env,
-                          cwd=root, capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return json.loads((out / "res.json").read_text())
+    # its output goes to a file, not a pipe that nobody reads while the reference runs
+    with open(out / "stderr.txt", "w") as log:
+        proc = subprocess.Popen([sys.executable, "-c", SCRIPT, str(out)], env=env, cwd=root,
+                                stdout=log, stderr=subprocess.STDOUT)
+        try:  # the reference runs here while the subprocess traces and compiles its own
+            one = _one_device(jax.random.key(CFG.seed))
+            proc.wait(timeout=900)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == 0, (out / "stderr.txt").read_text()[-3000:]
+    res = json.loads((out / "res.json").read_text())
+    res["1"] = one
+    return res
 
 
 def test_two_devices_match_one(tmp_path):

@@ -7,7 +7,8 @@ learning rates change, which must leave member 0 bitwise as it was. The 1-device
 same 2 chunks, unpartitioned) runs in the test's own process while the subprocess works: it is
 the program ``tests/test_train.py`` and the quickstart notebook compile (tiny, 2 seeds), so it
 comes from ``shared_jit``'s trainers or the persistent compilation cache instead of a second
-compile in the subprocess (which took ~45 s of this test's ~115 s, session 23).
+compile in the subprocess (the tiny chunk compiles in 43-48 s at the tests' XLA flags; this
+test took 115 s of session 23's ``--durations`` run before the change).
 """
 
 import json

@@ -45,3 +45,7 @@ def shared_jit(request):
         mp.setattr(train, "make_train", shared_make_train)
         mp.setattr(sharding, "shard_train", shared_shard_train)
         yield
+    # a later module that calls shared_shard_train without this fixture (test_sharding) must
+    # not inherit this module's options: test_vision_trainer's FULL_OPT would make its chunk
+    # another program than test_train's, with no persistent-cache hit
+    _OPTIONS.pop("chunk", None)

@@ -79,7 +79,7 @@ from cqm_jax.networks import (
 
 AGENT_KINDS = ("td3", "sac")
 _COMMON_HPARAMS = {"actor_lr": 1e-4, "critic_lr": 1e-3, "tau": 0.005, "norm_from_rollouts": 1.0,
-                   "graph_reach_terminal": 0.0}
+                   "graph_reach_terminal": 0.0, "agent_reach_terminal": 0.0}
 _KIND_HPARAMS = {
     "td3": {"expl_noise": 0.1, "random_eps": 0.2, "policy_noise": 0.05, "noise_clip": 0.5,
             "action_l2": 0.01},
@@ -350,7 +350,7 @@ class Agent:
                 self._actor_in(state.critic_params, g)).sample_and_log_prob(seed=key)
             bonus = -jnp.exp(state.log_alpha) * logp
         q_next = jnp.min(self._q(state.target_critic_params, ft_o, ft_g, a_next), 0)
-        return jnp.clip(reward + self.gamma * (q_next + bonus), self.q_min, 0.0)
+        return self._reach_y(reward, q_next + bonus, hparams["agent_reach_terminal"])
 
     def graph_target(self, state: AgentState, next_o, g, reward, key, hparams):
         """TD target (B,) for the graph critic: the target actor's action, no entropy term."""
@@ -359,17 +359,18 @@ class Agent:
         a_next = self._smoothed_target_action(state.target_actor_params, self.encode(tc, next_o),
                                               self.encode(tc, g), key, hparams)
         q_next = jnp.min(self._q(tg, self.encode(tg, next_o), self.encode(tg, g), a_next), 0)
-        return self._graph_y(reward, q_next, hparams)
+        return self._reach_y(reward, q_next, hparams["graph_reach_terminal"])
 
-    def _graph_y(self, reward, q_next, hparams):
-        """The graph critic's TD target from its reward and next-state Q, clipped to [q_min, 0].
-        ``graph_reach_terminal`` on (traced 0/1): a transition that reaches its goal (reward 0)
+    def _reach_y(self, reward, v_next, terminal):
+        """A TD target from the reward and the next state's value, clipped to [q_min, 0].
+        ``terminal`` on (a traced 0/1: ``graph_reach_terminal`` for the graph critic,
+        ``agent_reach_terminal`` for the agent's): a transition that reaches its goal (reward 0)
         ends there, y = 0, so Q counts the steps to the goal's first reach (Eq. 3's derivation,
-        ``temporal_distance``'s convention); off (the default): y = r + gamma Q' always, and Q
+        ``temporal_distance``'s convention); off (the default): y = r + gamma V' always, and Q
         also counts the steps spent outside the radius after the reach, i.e. how well the policy
         stays on the goal. Rewards are 0 (reached) or -1."""
-        stop = (hparams["graph_reach_terminal"] > 0.5) & (reward > -0.5)
-        return jnp.clip(reward + self.gamma * jnp.where(stop, 0.0, q_next), self.q_min, 0.0)
+        stop = (terminal > 0.5) & (reward > -0.5)
+        return jnp.clip(reward + self.gamma * jnp.where(stop, 0.0, v_next), self.q_min, 0.0)
 
     def actor_loss(self, actor_params, critic_params, log_alpha, o, g, key, hparams):
         """(L_pi, log pi (B,) or zeros) per the module docstring; inputs normalised."""
@@ -404,8 +405,8 @@ class Agent:
         targets = _stack(state.target_critic_params, state.target_graph_params)
         q = jax.vmap(lambda p, o_, g_, a_: jnp.min(self._q(p, o_, g_, a_), 0))(
             targets, jnp.stack([o2, go2]), jnp.stack([g, gg]), jnp.stack([a_c, a_g]))
-        y = jnp.clip(r + self.gamma * (q[0] + bonus), self.q_min, 0.0)
-        gy = self._graph_y(gr, q[1], hparams)
+        y = self._reach_y(r, q[0] + bonus, hparams["agent_reach_terminal"])
+        gy = self._reach_y(gr, q[1], hparams["graph_reach_terminal"])
         return y, gy
 
     def _critic_step(self, params, opt_state, o, g, a, y, lr):

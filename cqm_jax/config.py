@@ -26,7 +26,8 @@ TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "
           "her_ratio", "graph_her_ratio", "cutoff", "beta", "kappa", "goal_noise", "eta_eps",
           "kde_bandwidth", "reachable_only", "early_resample", "vq_data_init", "start_landmark",
           "recent_counts", "waypoint_radius", "curriculum", "use_graph", "planning",
-          "goal_convergence", "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal")
+          "goal_convergence", "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal",
+          "agent_reach_terminal")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
@@ -205,6 +206,12 @@ class Config:
     # a floor under every edge that the cutoff of 7 cannot pass (benchmarks/inspect_run.py's
     # buffer-pair table; benchmarks/results/pointspiral_cpu_small_cutoff20_300k_session17).
     graph_reach_terminal: float = 0.0
+    # 1 (ours, session 24): the same for the agent's critic: its TD target is 0 at a transition
+    # that reaches its (HER-relabelled) goal, as a goal-reaching task that ends on success has
+    # it (OUTPACE's SAC, the CQM authors' earlier code, ends episodes on success with a
+    # terminal critic target); 0 (the default, the paper's reward and SPEC): y = r + gamma Q'
+    # everywhere, so the policy is also paid for staying inside the radius after the reach.
+    agent_reach_terminal: float = 0.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")
     use_graph: float = 1.0  # 0: direct TemporalDist instead of geodesic ("without graph")
@@ -408,7 +415,8 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
          "dimension of a distribution on [-1, 1])")
     for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only",
               "early_resample", "vq_data_init", "start_landmark", "recent_counts",
-              "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal"):
+              "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal",
+              "agent_reach_terminal"):
         need(0 <= getattr(cfg, f) <= 1, f, "must lie in [0, 1]")
     for f in SWITCHES:
         need(getattr(cfg, f) in (0, 1), f, "must be 0 or 1 (false or true)")

@@ -153,6 +153,15 @@ def test_sac_losses_match_hand_computation():
     a_unit = (a - (HIGH + LOW) / 2) / ((HIGH - LOW) / 2)
     q = np_q(state.critic_params, o, g, a_unit)
     np.testing.assert_allclose(m["critic_loss"], np.sum(np.mean((q - y) ** 2, 1)), rtol=1e-4)
+    # agent_reach_terminal: a reaching transition (reward 0) ends there, the agent critic's
+    # target is 0 (not r + gamma (Q' - alpha log pi)); the graph critic's targets do not change
+    assert 0 < np.sum(r == 0) < len(r)
+    _, m1 = update(state, batch, batch, key, hparams("sac", agent_reach_terminal=1.0))
+    y1 = np.where(r == 0, 0.0, y)
+    assert np.all(y1[r == 0] > y[r == 0])
+    np.testing.assert_allclose(m1["critic_loss"], np.sum(np.mean((q - y1) ** 2, 1)), rtol=1e-4)
+    np.testing.assert_allclose(m1["target_mean"], y1.mean(), rtol=1e-4)
+    np.testing.assert_allclose(m1["graph_critic_loss"], m["graph_critic_loss"], rtol=1e-6)
 
     a1, logp1 = agent.actor.apply(state.actor_params, o, g).sample_and_log_prob(seed=k_actor)
     logp1 = np.asarray(logp1)
@@ -435,6 +444,10 @@ def test_fused_critics_make_the_separate_critics_updates(kind):
     matmuls in the program."""
     hp = {k: jnp.float32(v) for k, v in default_agent_hparams(kind).items()}
     hp["tau"] = jnp.float32(0.05)
+    # each kind turns one of the two reach-terminal switches on: both critics' targets of the
+    # separate path (critic_target, graph_target) are compared with the fused one on and off
+    hp["agent_reach_terminal"] = jnp.float32(kind == "sac")
+    hp["graph_reach_terminal"] = jnp.float32(kind == "td3")
 
     def batch(key):
         ks = jax.random.split(key, 5)

@@ -742,6 +742,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(stored_landmarks=1.0, landmarks="replay"), "stored_landmarks", "1.0"),
     (dict(norm_from_rollouts=-1.0), "norm_from_rollouts", "-1.0"),
     (dict(graph_reach_terminal=1.5), "graph_reach_terminal", "1.5"),
+    (dict(agent_reach_terminal=-0.5), "agent_reach_terminal", "-0.5"),
     (dict(recent_counts=-0.5), "recent_counts", "-0.5"),
     (dict(matmul_precision="fp8"), "matmul_precision", "fp8"),
     (dict(activation_dtype="float16"), "activation_dtype", "float16"),

@@ -19,7 +19,9 @@ What feeds it is the traced 0/1 hparam ``norm_from_rollouts`` (ours):
 `normalize_obs=False` turns it off.
 
 Losses (B = batch, y clipped to [-1/(1-gamma), 0] since rewards are 0/-1 and there is no
-termination: every transition bootstraps; on images read o, g as features, see below):
+termination: every transition bootstraps, unless the traced 0/1 ``agent_reach_terminal`` /
+``graph_reach_terminal`` (ours, off by default) end the agent's / the graph critic's target
+at a transition whose reward is 0, y = 0; on images read o, g as features, see below):
 - TD3 (Fujimoto et al. 2018) critic: `y = r + gamma * min_i Q'_i(o', clip(pi'(o', g) + eps), g)`,
   `eps = clip(N(0, policy_noise^2), +-noise_clip)` (in unit actions, i.e. scaled by a_max;
   noise_clip 0.5 is TD3's default, the paper does not give one);

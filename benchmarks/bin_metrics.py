@@ -3,43 +3,38 @@
     python benchmarks/bin_metrics.py RUN_DIR                      # 100k bins, the ant columns
     python benchmarks/bin_metrics.py RUN_DIR --bin 50000 --metrics train_success,entropy
 
-Reads ``RUN_DIR/metrics.jsonl`` (one row per logged chunk: ``env_steps`` and per-member lists)
-and ``RUN_DIR/config.json`` (the member labels). A row belongs to the bin of its ``env_steps``
-(bin ``[k * bin, (k + 1) * bin)``, the last one ending at the run's last row). Rows of the
-random-action phase (``random_phase`` 1 for a member) are left out of that member's means,
-unless ``--keep-random``; a bin with no row left prints ``-``. The default columns are the ones
-the ant sessions' tables used: training success at the last step and at any step, the share
-reached already at the start, the x-y distance to the goal at the start and end of training episodes, the
-curriculum goal's distance to the final goal, the policy entropy, and evaluation success.
+Reads ``RUN_DIR/metrics.jsonl`` (one row per logged chunk: ``env_steps`` and per-member
+lists) and ``RUN_DIR/config.json`` (the member labels). A row belongs to the bin of its
+``env_steps`` (bin ``[k * bin, (k + 1) * bin)``, the last one ending at the run's last row).
+Rows of the random-action phase (``random_phase`` 1 for a member) are left out of that
+member's means, unless ``--keep-random``; a bin with no row left prints ``-``. The default
+columns are the ones the ant sessions' tables used: training success at the last step and at
+any step, the share reached already at the start, the x-y distance to the goal at the start
+and end of training episodes, the curriculum goal's distance to the final goal, the policy
+entropy, and evaluation success.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
+import sys
 
-DEFAULT_METRICS = ("train_success", "train_success_any", "train_start_success", "train_start_distance",
-                   "train_final_distance", "curriculum_goal_distance", "entropy", "success")
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from benchmarks.results_io import load_run  # noqa: E402
+
+DEFAULT_METRICS = ("train_success", "train_success_any", "train_start_success",
+                   "train_start_distance", "train_final_distance", "curriculum_goal_distance",
+                   "entropy", "success")
 
 
 def load_rows(run_dir: str) -> tuple[list[str], list[dict]]:
-    """(member labels, metrics rows) of a run directory."""
-    path = os.path.join(run_dir, "metrics.jsonl")
-    if not os.path.isfile(path):
-        raise ValueError(f"run_dir: no metrics.jsonl in {run_dir!r}")
-    with open(path) as f:
-        rows = [json.loads(line) for line in f if line.strip()]
+    """(member labels, metrics rows) of a run directory (``results_io.load_run``)."""
+    cfg, rows = load_run(run_dir)
     if not rows:
-        raise ValueError(f"run_dir: {path!r} has no rows")
-    labels = None
-    cfg_path = os.path.join(run_dir, "config.json")
-    if os.path.isfile(cfg_path):
-        with open(cfg_path) as f:
-            labels = json.load(f).get("members")
-    n = next(len(v) for v in rows[0].values() if isinstance(v, list))
-    return list(labels) if labels else [f"member{i}" for i in range(n)], rows
+        raise ValueError(f"run_dir: {run_dir!r} has no metrics rows")
+    return list(cfg["members"]), rows
 
 
 def bin_table(labels: list[str], rows: list[dict], bin_size: int, metrics, keep_random=False):

@@ -20,7 +20,6 @@ over the last 5, success over the last 5, env steps to 0.9 per seed).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
@@ -31,18 +30,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from benchmarks.results_io import load_run  # noqa: E402
 from cqm_jax.train import steps_to_success  # noqa: E402
 
 PANELS = [("success_any", "success (final goal)"),
           ("curriculum_goal_distance", "curriculum goal to final goal"), ("alpha", "alpha")]
-
-
-def load(run_dir: str):
-    with open(os.path.join(run_dir, "config.json")) as f:
-        cfg = json.load(f)
-    with open(os.path.join(run_dir, "metrics.jsonl")) as f:
-        rows = [json.loads(line) for line in f if line.strip()]
-    return cfg, rows
 
 
 def steps_to_09(cfg, rows):
@@ -121,7 +113,7 @@ def draw(runs, view, out=None):
                              squeeze=False)
     print(header)
     for r, run_dir in enumerate(runs):
-        cfg, rows = load(run_dir)
+        cfg, rows = load_run(run_dir)
         steps = np.array([row["env_steps"] for row in rows])
         for c, (key, title) in enumerate(panels):
             ax = axes[r, c]

@@ -2,6 +2,7 @@
 
     python benchmarks/kde_calibration.py --env PointNMaze --out benchmarks/results/kde_calibration_pointn.json
     python benchmarks/kde_calibration.py --env PointNMaze --heading 3.1 --out ...
+    python benchmarks/kde_calibration.py --env Point3WayMaze --cells 31,27,24,23 --bandwidths 0.2
 
 Synthetic achieved sets (no learning involved): episodes of small random actions started in the
 first c free cells along the maze's route from the start to the goal, for several c, so that the
@@ -55,8 +56,15 @@ def main():
     ap.add_argument("--heading", default="uniform",
                     help="'uniform', or a fixed start heading in radians (the point's; a trained "
                          "agent arrives at a goal facing along its corridor)")
+    ap.add_argument("--cells", default="",
+                    help="comma list of how many route cells the achieved sets cover (default: "
+                         "all, all but one, 2/3 and 1/2 of the route)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
+    try:
+        cover_counts = [int(c) for c in args.cells.split(",") if c.strip()]
+    except ValueError:
+        raise ValueError(f"--cells: a comma list of integers, got {args.cells!r}") from None
 
     import jax
     import jax.numpy as jnp
@@ -89,7 +97,11 @@ def main():
                 "rest": env.final_goal_samples(jax.random.PRNGKey(4), n)}
     rows = []
     total = int(cells.shape[0])
-    for c in sorted({total, total - 1, max(1, (2 * total) // 3), max(1, total // 2)}, reverse=True):
+    bad = [c for c in cover_counts if not 1 <= c <= total]
+    if bad:
+        raise ValueError(f"--cells: each count must lie in [1, {total}] (the route's cells), got {bad}")
+    default_counts = {total, total - 1, max(1, (2 * total) // 3), max(1, total // 2)}
+    for c in sorted(set(cover_counts) or default_counts, reverse=True):
         which = jnp.asarray(np.resize(np.arange(c), 128))
         obs = rollouts(jax.random.split(jax.random.PRNGKey(c), 128), which).reshape(-1, env.observation_size)
         q = obs[jax.random.randint(jax.random.PRNGKey(2), (n,), 0, obs.shape[0])]
@@ -103,8 +115,10 @@ def main():
                     alpha = float(cur.mixture_alpha(jnp.float32(kl), args.beta, args.kappa))
                     rows.append(dict(cells_covered=c, of=total, examples=name, space=space,
                                      bandwidth=bw, kl=kl, alpha=alpha))
-    print(f"{args.env}: route of {total} cells; heading {args.heading}; alpha with beta "
-          f"{args.beta}, kappa {args.kappa}")
+    goal_at = [int(i) + 1 for i, c in enumerate(np.asarray(cells))
+               if any(np.allclose(c[:2], g[:2]) for g in np.asarray(env.final_goals))]
+    print(f"{args.env}: route of {total} cells (final-goal cells covered from {goal_at} cells on); "
+          f"heading {args.heading}; alpha with beta {args.beta}, kappa {args.kappa}")
     covers = sorted({r["cells_covered"] for r in rows}, reverse=True)
     print("| examples | space | bandwidth | " + " | ".join(f"{c}/{total} cells" for c in covers)
           + " |\n|---|---|---:|" + "---:|" * len(covers))

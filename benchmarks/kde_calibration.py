@@ -11,7 +11,10 @@ env's beta/kappa (default the Point envs' -20/1), for
 
 - ``single``: the final goal as one observation (heading and velocities 0);
 - ``rest``: ``final_goal_samples`` without ``like`` (the env's agent at rest in the success disc);
-- ``like``: ``final_goal_samples(like=other achieved observations)`` (the trainer's choice),
+- ``like``: ``final_goal_samples(like=other achieved observations)`` (the trainer's choice);
+- ``like_maxgoal`` (n-way mazes only; not in the trainer): the ``like`` examples split by the
+  final goal they were placed at, one KL per goal against the same achieved set, the largest
+  kept, so that alpha waits until every goal is covered,
 
 each in the full observation space and on x-y alone, at several bandwidths. CPU is enough
 (2000 x 2000 kernels). The calibration wanted: alpha 1 when the agent's states cover the goal
@@ -101,12 +104,18 @@ def main():
     if bad:
         raise ValueError(f"--cells: each count must lie in [1, {total}] (the route's cells), got {bad}")
     default_counts = {total, total - 1, max(1, (2 * total) // 3), max(1, total // 2)}
+    goals_xy = np.asarray(env.final_goals, np.float32)[:, :2]
+    n_goals = goals_xy.shape[0]
+    multi_goal = n_goals > 1
     for c in sorted(set(cover_counts) or default_counts, reverse=True):
         which = jnp.asarray(np.resize(np.arange(c), 128))
         obs = rollouts(jax.random.split(jax.random.PRNGKey(c), 128), which).reshape(-1, env.observation_size)
         q = obs[jax.random.randint(jax.random.PRNGKey(2), (n,), 0, obs.shape[0])]
         other = obs[jax.random.randint(jax.random.PRNGKey(3), (n,), 0, obs.shape[0])]
         ex = dict(examples, like=env.final_goal_samples(jax.random.PRNGKey(5), n, like=other))
+        # which final goal each `like` example was placed at (the nearest, in x-y)
+        nearest = np.argmin(np.linalg.norm(np.asarray(ex["like"])[:, None, :2]
+                                           - goals_xy[None], axis=-1), axis=1)
         for bw in [float(b) for b in args.bandwidths.split(",")]:
             for space in ("obs", "xy"):
                 for name, p in ex.items():
@@ -115,6 +124,13 @@ def main():
                     alpha = float(cur.mixture_alpha(jnp.float32(kl), args.beta, args.kappa))
                     rows.append(dict(cells_covered=c, of=total, examples=name, space=space,
                                      bandwidth=bw, kl=kl, alpha=alpha))
+                if multi_goal:  # the largest of the KLs of each goal's own `like` examples
+                    p = ex["like"]
+                    pp, qq = (p, q) if space == "obs" else (p[:, :2], q[:, :2])
+                    kl = max(float(cur.kde_kl(pp[nearest == g], qq, bw)) for g in range(n_goals))
+                    alpha = float(cur.mixture_alpha(jnp.float32(kl), args.beta, args.kappa))
+                    rows.append(dict(cells_covered=c, of=total, examples="like_maxgoal",
+                                     space=space, bandwidth=bw, kl=kl, alpha=alpha))
     goal_at = [int(i) + 1 for i, c in enumerate(np.asarray(cells))
                if any(np.allclose(c[:2], g[:2]) for g in np.asarray(env.final_goals))]
     print(f"{args.env}: route of {total} cells (final-goal cells covered from {goal_at} cells on); "
@@ -122,7 +138,7 @@ def main():
     covers = sorted({r["cells_covered"] for r in rows}, reverse=True)
     print("| examples | space | bandwidth | " + " | ".join(f"{c}/{total} cells" for c in covers)
           + " |\n|---|---|---:|" + "---:|" * len(covers))
-    for name in ("single", "rest", "like"):
+    for name in ("single", "rest", "like") + (("like_maxgoal",) if multi_goal else ()):
         for space in ("obs", "xy"):
             for bw in [float(b) for b in args.bandwidths.split(",")]:
                 cells_txt = []

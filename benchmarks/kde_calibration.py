@@ -107,38 +107,41 @@ def main():
     goals_xy = np.asarray(env.final_goals, np.float32)[:, :2]
     n_goals = goals_xy.shape[0]
     multi_goal = n_goals > 1
+
+    def proj(a, space):  # the full observation, or its x-y alone
+        return a if space == "obs" else a[:, :2]
+
+    def add(c, name, space, bw, kl):
+        alpha = float(cur.mixture_alpha(jnp.float32(kl), args.beta, args.kappa))
+        rows.append(dict(cells_covered=c, of=total, examples=name, space=space, bandwidth=bw,
+                         kl=kl, alpha=alpha))
+
     for c in sorted(set(cover_counts) or default_counts, reverse=True):
         which = jnp.asarray(np.resize(np.arange(c), 128))
         obs = rollouts(jax.random.split(jax.random.PRNGKey(c), 128), which).reshape(-1, env.observation_size)
         q = obs[jax.random.randint(jax.random.PRNGKey(2), (n,), 0, obs.shape[0])]
         other = obs[jax.random.randint(jax.random.PRNGKey(3), (n,), 0, obs.shape[0])]
         ex = dict(examples, like=env.final_goal_samples(jax.random.PRNGKey(5), n, like=other))
-        # which final goal each `like` example was placed at (the nearest, in x-y)
-        nearest = np.argmin(np.linalg.norm(np.asarray(ex["like"])[:, None, :2]
-                                           - goals_xy[None], axis=-1), axis=1)
+        if multi_goal:  # which final goal each `like` example was placed at (nearest, in x-y)
+            nearest = np.argmin(np.linalg.norm(np.asarray(ex["like"])[:, None, :2]
+                                               - goals_xy[None], axis=-1), axis=1)
         for bw in [float(b) for b in args.bandwidths.split(",")]:
             for space in ("obs", "xy"):
                 for name, p in ex.items():
-                    pp, qq = (p, q) if space == "obs" else (p[:, :2], q[:, :2])
-                    kl = float(cur.kde_kl(pp, qq, bw))
-                    alpha = float(cur.mixture_alpha(jnp.float32(kl), args.beta, args.kappa))
-                    rows.append(dict(cells_covered=c, of=total, examples=name, space=space,
-                                     bandwidth=bw, kl=kl, alpha=alpha))
+                    add(c, name, space, bw, float(cur.kde_kl(proj(p, space), proj(q, space), bw)))
                 if multi_goal:  # the largest of the KLs of each goal's own `like` examples
-                    p = ex["like"]
-                    pp, qq = (p, q) if space == "obs" else (p[:, :2], q[:, :2])
-                    kl = max(float(cur.kde_kl(pp[nearest == g], qq, bw)) for g in range(n_goals))
-                    alpha = float(cur.mixture_alpha(jnp.float32(kl), args.beta, args.kappa))
-                    rows.append(dict(cells_covered=c, of=total, examples="like_maxgoal",
-                                     space=space, bandwidth=bw, kl=kl, alpha=alpha))
+                    like = proj(ex["like"], space)
+                    add(c, "like_maxgoal", space, bw,
+                        max(float(cur.kde_kl(like[nearest == g], proj(q, space), bw))
+                            for g in range(n_goals)))
     goal_at = [int(i) + 1 for i, c in enumerate(np.asarray(cells))
-               if any(np.allclose(c[:2], g[:2]) for g in np.asarray(env.final_goals))]
+               if np.any(np.all(np.isclose(c[:2], goals_xy), axis=1))]
     print(f"{args.env}: route of {total} cells (final-goal cells covered from {goal_at} cells on); "
           f"heading {args.heading}; alpha with beta {args.beta}, kappa {args.kappa}")
     covers = sorted({r["cells_covered"] for r in rows}, reverse=True)
     print("| examples | space | bandwidth | " + " | ".join(f"{c}/{total} cells" for c in covers)
           + " |\n|---|---|---:|" + "---:|" * len(covers))
-    for name in ("single", "rest", "like") + (("like_maxgoal",) if multi_goal else ()):
+    for name in dict.fromkeys(r["examples"] for r in rows):  # in the order they were added
         for space in ("obs", "xy"):
             for bw in [float(b) for b in args.bandwidths.split(",")]:
                 cells_txt = []

@@ -62,7 +62,8 @@ def main():
 
     def kl_of(m, h, key, n, r):  # the trainer's own KL (Trainer.state_kl) at n samples
         k_achieved, k_like, k_final = jax.random.split(key, 3)
-        kl = trainer.state_kl(m.vq_buffer, k_achieved, k_like, k_final, n, h["kde_bandwidth"], r)
+        kl = trainer.state_kl(m.vq_buffer, k_achieved, k_like, k_final, n, h["kde_bandwidth"], r,
+                              h["alpha_per_goal"])
         return kl, trainer._alpha(kl, h)
 
     table = []

@@ -27,7 +27,7 @@ TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "
           "kde_bandwidth", "reachable_only", "early_resample", "vq_data_init", "start_landmark",
           "recent_counts", "waypoint_radius", "curriculum", "use_graph", "planning",
           "goal_convergence", "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal",
-          "agent_reach_terminal")
+          "agent_reach_terminal", "alpha_per_goal")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
@@ -212,6 +212,13 @@ class Config:
     # terminal critic target); 0 (the default, the paper's reward and SPEC): y = r + gamma Q'
     # everywhere, so the policy is also paid for staying inside the radius after the reach.
     agent_reach_terminal: float = 0.0
+    # 1 (ours, session 26): in n-way mazes (Point3WayMaze, Ant2WayMaze) Eq. 6's KL is the
+    # largest of one KL per final goal (the examples placed at that goal against the same
+    # achieved samples), so alpha stays low until every goal is covered; 0 (the default, the
+    # paper's one D_KL(p_gf || p_ag)): one KL over the examples of all goals. No effect with one
+    # final goal. Why: in Point3WayMaze the one KL read alpha 1 with 23 of 31 route cells and no
+    # goal cell covered; per goal, only at 30-31 (benchmarks/results/kde_calibration_point3way_cpu.md).
+    alpha_per_goal: float = 0.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")
     use_graph: float = 1.0  # 0: direct TemporalDist instead of geodesic ("without graph")
@@ -416,7 +423,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only",
               "early_resample", "vq_data_init", "start_landmark", "recent_counts",
               "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal",
-              "agent_reach_terminal"):
+              "agent_reach_terminal", "alpha_per_goal"):
         need(0 <= getattr(cfg, f) <= 1, f, "must lie in [0, 1]")
     for f in SWITCHES:
         need(getattr(cfg, f) in (0, 1), f, "must be 0 or 1 (false or true)")

@@ -90,20 +90,48 @@ def _zstats(x, mask):
     return mean, std + 1e-4  # MEGA's KernelDensityModule adds 1e-4 to the std
 
 
-def _kde_logpdf(x, y, y_mask, bandwidth, chunk_size):
-    """log of the Gaussian KDE of samples ``y`` (masked) at points ``x``: (N,)."""
+def _kde_logpdf(x, y, y_mask, bandwidth, chunk_size, x_group=None, y_group=None):
+    """log of the Gaussian KDE of samples ``y`` (masked) at points ``x``: (N,). With groups
+    (int (N,) and (M,)): at each x the KDE of the y samples of x's own group only."""
     d = x.shape[-1]
     inv = 1.0 / (2.0 * bandwidth ** 2)
     y_sq = jnp.sum(y ** 2, -1)
-    logm = jnp.log(jnp.maximum(jnp.sum(y_mask), 1.0))
     const = -0.5 * d * jnp.log(2.0 * jnp.pi * bandwidth ** 2)
 
-    def one(xi):
+    def lse(xi, mask):
         d2 = jnp.maximum(jnp.sum(xi ** 2) + y_sq - 2.0 * jnp.dot(
             y, xi, precision=jax.lax.Precision.HIGHEST), 0.0)
-        return jax.nn.logsumexp(jnp.where(y_mask, -d2 * inv, -jnp.inf))
+        return jax.nn.logsumexp(jnp.where(mask, -d2 * inv, -jnp.inf))
 
-    return jax.lax.map(one, x, batch_size=min(chunk_size, x.shape[0])) - logm + const
+    batch = min(chunk_size, x.shape[0])
+    if x_group is None:
+        logm = jnp.log(jnp.maximum(jnp.sum(y_mask), 1.0))
+        return jax.lax.map(lambda xi: lse(xi, y_mask), x, batch_size=batch) - logm + const
+
+    def one(args):
+        xi, gi = args
+        mask = y_mask & (y_group == gi)
+        return lse(xi, mask) - jnp.log(jnp.maximum(jnp.sum(mask), 1.0))
+
+    return jax.lax.map(one, (x, x_group), batch_size=batch) + const
+
+
+def _check_samples(samples_p, samples_q):
+    if samples_p.ndim != 2 or samples_q.ndim != 2 or samples_p.shape[1] != samples_q.shape[1]:
+        raise ValueError(f"samples must be (N, d) and (M, d), got {samples_p.shape}, "
+                         f"{samples_q.shape}")
+
+
+def _kde_terms(samples_p, samples_q, bandwidth, mask_p, mask_q, chunk_size):
+    """z-normalised p and q (by q's masked mean and std), masks, log q_kde at the p samples."""
+    mask_p = jnp.ones(samples_p.shape[:1], bool) if mask_p is None else mask_p.astype(bool)
+    mask_q = jnp.ones(samples_q.shape[:1], bool) if mask_q is None else mask_q.astype(bool)
+    mean, std = _zstats(samples_q.astype(jnp.float32), mask_q)
+    p = (samples_p.astype(jnp.float32) - mean) / std
+    q = (samples_q.astype(jnp.float32) - mean) / std
+    bandwidth = jnp.asarray(bandwidth, jnp.float32)
+    log_q = _kde_logpdf(p, q, mask_q, bandwidth, chunk_size)
+    return p, mask_p, bandwidth, log_q
 
 
 def kde_kl(samples_p: jax.Array, samples_q: jax.Array, bandwidth: float | jax.Array = 0.1,
@@ -118,19 +146,41 @@ def kde_kl(samples_p: jax.Array, samples_q: jax.Array, bandwidth: float | jax.Ar
     p_kde, as sklearn's score_samples on training points does), by log-sum-exp. The (N, M)
     kernel matrix is evaluated ``chunk_size`` rows at a time with ``lax.map``.
     """
-    if samples_p.ndim != 2 or samples_q.ndim != 2 or samples_p.shape[1] != samples_q.shape[1]:
-        raise ValueError(f"samples must be (N, d) and (M, d), got {samples_p.shape}, "
-                         f"{samples_q.shape}")
-    mask_p = jnp.ones(samples_p.shape[:1], bool) if mask_p is None else mask_p.astype(bool)
-    mask_q = jnp.ones(samples_q.shape[:1], bool) if mask_q is None else mask_q.astype(bool)
-    mean, std = _zstats(samples_q.astype(jnp.float32), mask_q)
-    p = (samples_p.astype(jnp.float32) - mean) / std
-    q = (samples_q.astype(jnp.float32) - mean) / std
-    bandwidth = jnp.asarray(bandwidth, jnp.float32)
+    _check_samples(samples_p, samples_q)
+    p, mask_p, bandwidth, log_q = _kde_terms(samples_p, samples_q, bandwidth, mask_p, mask_q,
+                                             chunk_size)
     log_p = _kde_logpdf(p, p, mask_p, bandwidth, chunk_size)
-    log_q = _kde_logpdf(p, q, mask_q, bandwidth, chunk_size)
     w = mask_p.astype(jnp.float32)
     return jnp.sum(jnp.where(mask_p, log_p - log_q, 0.0)) / jnp.maximum(jnp.sum(w), 1.0)
+
+
+def kde_kl_groups(samples_p: jax.Array, samples_q: jax.Array, groups: jax.Array, n_groups: int,
+                  bandwidth: float | jax.Array = 0.1, mask_p: jax.Array | None = None,
+                  mask_q: jax.Array | None = None, chunk_size: int = 1024):
+    """:func:`kde_kl` of the whole p sample set and of each group of it, from one pass over q.
+
+    ``groups``: int (N,) in [0, ``n_groups``), the group of each p sample (n-way mazes: the
+    final goal it was placed at). Group g's KL is ``KL(p_g || q)`` with p_g the KDE of group
+    g's samples alone (mean over them of log p_g - log q; the same normalisation, bandwidth and
+    q). Returns ``(kl, group_kl (n_groups,), group_count (n_groups,))``: ``kl`` equals
+    :func:`kde_kl`'s; a group with no samples has KL 0 and count 0.
+    """
+    _check_samples(samples_p, samples_q)
+    if groups.shape != samples_p.shape[:1]:
+        raise ValueError(f"groups: must be ({samples_p.shape[0]},), got {groups.shape}")
+    if not (isinstance(n_groups, int) and n_groups > 0):
+        raise ValueError(f"n_groups: must be a positive integer, got {n_groups!r}")
+    p, mask_p, bandwidth, log_q = _kde_terms(samples_p, samples_q, bandwidth, mask_p, mask_q,
+                                             chunk_size)
+    groups = groups.astype(jnp.int32)
+    log_p = _kde_logpdf(p, p, mask_p, bandwidth, chunk_size)
+    log_pg = _kde_logpdf(p, p, mask_p, bandwidth, chunk_size, groups, groups)
+    w = mask_p.astype(jnp.float32)
+    kl = jnp.sum(jnp.where(mask_p, log_p - log_q, 0.0)) / jnp.maximum(jnp.sum(w), 1.0)
+    member = mask_p[None, :] & (groups[None, :] == jnp.arange(n_groups)[:, None])  # (G, N)
+    count = jnp.sum(member, 1).astype(jnp.float32)
+    group_kl = jnp.sum(jnp.where(member, (log_pg - log_q)[None], 0.0), 1) / jnp.maximum(count, 1.0)
+    return kl, group_kl, count
 
 
 def mixture_alpha(kl: jax.Array, beta: float | jax.Array, kappa: float | jax.Array) -> jax.Array:

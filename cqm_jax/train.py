@@ -89,6 +89,7 @@ FIELD_HELP = {
     "start_landmark": "1: plan and take Eq. 5's geodesics from psi(phi(o_0)) (the paper); 0: from o_0 (ours before)",
     "stored_landmarks": "1: state envs' landmarks are a stored recent observation per code, as for images (ours; ant presets); 0: decoded codes (the paper)",
     "agent_reach_terminal": "1: the agent critic's TD target is 0 where a transition reaches its goal (ours, session 24); 0: y = r + gamma Q' everywhere (the paper)",
+    "alpha_per_goal": "1: n-way mazes' Eq. 6 KL is the largest of one KL per final goal, so alpha waits until every goal is covered (ours, session 26); 0: one KL over all goals (the paper)",
     "norm_from_rollouts": "1: the agent's observation normaliser counts each collected observation once (ours, default); 0: every update batch's obs (before session 11)",
     "curriculum": "0/false: final goal only (ablation; traced, --sweep curriculum=0,1 works)",
     "use_graph": "0/false: direct temporal distance, no geodesic (ablation; traced)",

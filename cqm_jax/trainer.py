@@ -65,6 +65,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from cqm_jax import config as config_lib
@@ -441,9 +442,10 @@ class Trainer:
             # final-goal example states as the state path makes them: other recent states
             # moved into the success disc (``like=``), so no MJX reset and settle is traced
             _, like = self._recent(m, kl, cfg.kde_samples)
-            final = env.render_state(env.final_goal_samples(kf, cfg.kde_samples, like=like))
-            return curr_lib.kde_kl(self._vq_latents(m.vq, final),
-                                   self._vq_latents(m.vq, achieved), hp["kde_bandwidth"])
+            final_states = env.final_goal_samples(kf, cfg.kde_samples, like=like)
+            final = env.render_state(final_states)
+            return self._goal_kl(self._vq_latents(m.vq, final), self._vq_latents(m.vq, achieved),
+                                 final_states, hp["kde_bandwidth"], hp["alpha_per_goal"])
 
         kl = _mean_of_draws(one, (k_kde, k_like, k_gf), cfg.kde_repeats)
         alpha = self._alpha(kl, hp)
@@ -504,18 +506,35 @@ class Trainer:
         t = jax.random.randint(k_t, (n,), 0, h1)
         return vb.obs[ep, t]
 
+    def _goal_kl(self, final, achieved, final_states, bandwidth, per_goal):
+        """Eq. 6's KL of the final-goal examples ``final`` against the ``achieved`` samples
+        (rows of the same space). Envs with one final goal: :func:`curriculum.kde_kl`. n-way
+        mazes: the same KL, or with ``per_goal`` on (``alpha_per_goal``, traced 0/1) the
+        largest of one KL per final goal, each of the examples placed at that goal (the goal
+        nearest to the x-y of ``final_states``, their states) against the same achieved set,
+        so that alpha stays low until every goal is covered."""
+        goals = np.asarray(self.env.final_goals, np.float32)[:, :2]
+        if goals.shape[0] == 1:
+            return curr_lib.kde_kl(final, achieved, bandwidth)
+        d2 = jnp.sum((final_states[:, None, :2] - goals[None]) ** 2, -1)
+        kl, group_kl, count = curr_lib.kde_kl_groups(final, achieved, jnp.argmin(d2, 1),
+                                                      goals.shape[0], bandwidth)
+        worst = jnp.max(jnp.where(count > 0, group_kl, -jnp.inf))
+        return jnp.where(graph_lib.switch_on(per_goal), worst, kl)
+
     def state_kl(self, vb: VQBufferState, k_achieved, k_like, k_final, n: int, bandwidth,
-                 repeats: int = 1):
+                 repeats: int = 1, per_goal=0.0):
         """Eq. 6's KL for state envs (``_rebuild``'s, and ``benchmarks/kl_noise.py``'s): ``n``
         achieved observations drawn from the VQ buffer against ``n`` final-goal examples,
         other recent observations (drawn with ``k_like``) moved into the success disc.
         ``repeats`` > 1 (``kde_repeats``): the mean of that many such estimates, each from its
-        own draws (keys split from the three given)."""
+        own draws (keys split from the three given). ``per_goal``: ``alpha_per_goal``
+        (:meth:`_goal_kl`)."""
         def one(ka, kl, kf):
             achieved = self._recent_obs(vb, ka, n)
             like = self._recent_obs(vb, kl, n)
             final = self.env.final_goal_samples(kf, n, like=like)
-            return curr_lib.kde_kl(final, achieved, bandwidth)
+            return self._goal_kl(final, achieved, final, bandwidth, per_goal)
 
         return _mean_of_draws(one, (k_achieved, k_like, k_final), repeats)
 
@@ -525,7 +544,7 @@ class Trainer:
         k_kde, k_res, k_cand, k_rs, k_gf = jax.random.split(key, 5)
         k_like, k_gf = jax.random.split(k_gf)
         kl = self.state_kl(m.vq_buffer, k_kde, k_like, k_gf, cfg.kde_samples, hp["kde_bandwidth"],
-                           cfg.kde_repeats)
+                           cfg.kde_repeats, hp["alpha_per_goal"])
         alpha = self._alpha(kl, hp)
         vq = self._resample_codes(m, m.vq, k_res, k_rs, usage=m.curriculum.counts)
         if cfg.landmarks == "codes":

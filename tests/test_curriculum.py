@@ -137,6 +137,34 @@ def test_kde_kl_masks_and_chunking():
     assert np.isfinite(far) and far > 1e3  # disjoint supports: huge but finite (log-sum-exp)
 
 
+def test_kde_kl_groups_are_each_groups_own_kl():
+    """``kde_kl_groups``: the whole set's KL is ``kde_kl``'s, and group g's is ``kde_kl`` of
+    group g's samples alone (same q, so the same normalisation); an empty group reads count 0,
+    masked samples belong to no group."""
+    p, q = gaussian_samples(3, 300)
+    p = p.at[200:].add(jnp.array([6.0, 0.0]))  # group 1: far outside q
+    groups = jnp.where(jnp.arange(300) < 200, 0, 1)
+    fn = jax.jit(cur.kde_kl_groups, static_argnames=("n_groups", "chunk_size"))
+    kl, group_kl, count = fn(p, q, groups, n_groups=3, bandwidth=0.2, chunk_size=64)
+    np.testing.assert_allclose(float(kl), float(kde_kl(p, q, 0.2)), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(group_kl[:2]),
+                               [float(kde_kl(p[:200], q, 0.2)), float(kde_kl(p[200:], q, 0.2))],
+                               rtol=1e-5)
+    np.testing.assert_array_equal(np.asarray(count), [200, 100, 0])
+    assert float(group_kl[2]) == 0.0
+    assert float(group_kl[1]) > float(kl) + 5 > float(group_kl[0]) + 5  # the far group dominates
+    mask = jnp.arange(300) < 250  # the last 50 of group 1 left out
+    kl_m, group_kl_m, count_m = fn(p, q, groups, n_groups=3, bandwidth=0.2, mask_p=mask,
+                                   chunk_size=64)
+    np.testing.assert_array_equal(np.asarray(count_m), [200, 50, 0])
+    np.testing.assert_allclose(float(group_kl_m[1]), float(kde_kl(p[200:250], q, 0.2)), rtol=1e-5)
+    np.testing.assert_allclose(float(kl_m), float(kde_kl(p[:250], q, 0.2)), rtol=1e-5)
+    with pytest.raises(ValueError, match="groups"):
+        cur.kde_kl_groups(p, q, groups[:10], 2)
+    with pytest.raises(ValueError, match="n_groups"):
+        cur.kde_kl_groups(p, q, groups, 0)
+
+
 def test_mixture_alpha_limits():
     a = cur.mixture_alpha
     assert float(a(0.0, -20.0, 1.0)) == 1.0  # covered: final goal always

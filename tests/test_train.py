@@ -383,6 +383,44 @@ def test_kde_repeats_average_independent_kl_estimates(trainer):
     np.testing.assert_allclose(float(kl(*keys, 4)), np.mean(singles), rtol=1e-5)
 
 
+def test_alpha_per_goal_takes_the_worst_goals_kl(trainer):
+    """``alpha_per_goal``: in Point3WayMaze, with recent observations in the discs of two of the
+    three final goals, the KL is the largest of the three goals' own KLs (the uncovered goal's,
+    far above the one KL over all examples, which it equals with the switch off); with one
+    final goal (the tiny PointNMaze) the switch changes nothing."""
+    from cqm_jax import curriculum as curr_lib
+    from cqm_jax.trainer import VQBufferState
+
+    env3 = envs_mjx.make("Point3WayMaze")
+    t3 = make_train(CFG.replace(env="Point3WayMaze"), env3, 1)  # binds only; nothing compiles
+    goals = np.asarray(env3.final_goals, np.float32)
+    n, bw, h1 = CFG.kde_samples, 0.2, env3.horizon + 1
+    rng = np.random.default_rng(0)
+    obs = rng.normal(0.0, 0.3, (8, h1, goals.shape[1])).astype(np.float32)
+    r = env3.goal_radius * np.sqrt(rng.uniform(size=(8, h1)))
+    phi = rng.uniform(-np.pi, np.pi, (8, h1))
+    obs[..., :2] = goals[np.arange(8) % 2][:, None, :2] + np.stack(
+        [r * np.cos(phi), r * np.sin(phi)], -1)  # goals 0 and 1 covered, goal 2 not
+    vb = VQBufferState(obs=jax.numpy.asarray(obs), insert_pos=jax.numpy.int32(0),
+                       size=jax.numpy.int32(8))
+    keys = jax.random.split(jax.random.key(6), 3)
+    kl = jax.jit(lambda ka, kl_, kf, on: t3.state_kl(vb, ka, kl_, kf, n, bw, 1, on))
+    off, on = float(kl(*keys, 0.0)), float(kl(*keys, 1.0))
+
+    achieved = t3._recent_obs(vb, keys[0], n)
+    final = env3.final_goal_samples(keys[2], n, like=t3._recent_obs(vb, keys[1], n))
+    nearest = np.argmin(np.sum((np.asarray(final)[:, None, :2] - goals[None, :, :2]) ** 2, -1), 1)
+    per_goal = [float(curr_lib.kde_kl(final[nearest == g], achieved, bw)) for g in range(3)]
+    np.testing.assert_allclose(off, float(curr_lib.kde_kl(final, achieved, bw)), rtol=1e-4)
+    np.testing.assert_allclose(on, max(per_goal), rtol=1e-4)
+    assert int(np.argmax(per_goal)) == 2 and max(per_goal[:2]) < 21.0  # beta + kappa KL <= 1
+    assert on > off + 10.0
+
+    m = _member_with_full_vq_buffer(trainer)  # one final goal: the switch is a no-op
+    one = jax.jit(lambda ka, kl_, kf, on: trainer.state_kl(m.vq_buffer, ka, kl_, kf, n, bw, 1, on))
+    assert float(one(*keys, 0.0)) == float(one(*keys, 1.0))
+
+
 def test_eq5_picks_use_the_recent_counts(trainer, run_a, restore):
     """Wiring: with no visits since the rebuild and a VQ buffer holding only one landmark's
     observation, ``_choose_goals`` never picks that landmark with ``recent_counts`` on (its
@@ -743,6 +781,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(norm_from_rollouts=-1.0), "norm_from_rollouts", "-1.0"),
     (dict(graph_reach_terminal=1.5), "graph_reach_terminal", "1.5"),
     (dict(agent_reach_terminal=-0.5), "agent_reach_terminal", "-0.5"),
+    (dict(alpha_per_goal=1.5), "alpha_per_goal", "1.5"),
     (dict(recent_counts=-0.5), "recent_counts", "-0.5"),
     (dict(matmul_precision="fp8"), "matmul_precision", "fp8"),
     (dict(activation_dtype="float16"), "activation_dtype", "float16"),

@@ -1,0 +1,46 @@
+"""benchmarks/eval_goals.py: per-goal evaluation episodes of a member, and its flag check."""
+
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs_mjx
+from cqm_jax import config as config_lib
+from cqm_jax.trainer import hparams_from_config, make_train
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+import eval_goals  # noqa: E402
+
+
+def test_episodes_go_to_the_goal_given():
+    """A fresh (untrained) member of the tiny config: the episodes are measured against the goal
+    handed in, so a goal moved 100 away reads ~100 farther and is never reached; the shares lie
+    in [0, 1] with success <= success_any."""
+    cfg = config_lib.load_preset("tiny")
+    env = envs_mjx.make(cfg.env)
+    trainer = make_train(cfg, env, 1)
+    m = jax.tree.map(lambda x: x[0], jax.jit(trainer.init)(jax.random.key(0)).members)
+    hp = hparams_from_config(cfg)
+    goal = jnp.asarray(env.final_goals[0], jnp.float32)
+    far = goal.at[0].add(100.0)
+    f = jax.jit(lambda g: eval_goals.goal_episodes(trainer, m, hp, jax.random.key(1), g, 8))
+    near, away = jax.device_get(f(goal)), jax.device_get(f(far))
+    for out in (near, away):
+        assert 0.0 <= out["success"] <= out["success_any"] <= 1.0
+        assert 0.0 <= out["plan_reaches"] <= 1.0
+    start_to_goal = float(np.linalg.norm(np.asarray(env.final_goals[0][:2])))
+    assert away["success_any"] == 0.0
+    assert away["final_distance"] > 100.0 - env.horizon  # the point moves < 1 per step
+    assert near["final_distance"] < start_to_goal + env.horizon
+    assert away["final_distance"] > near["final_distance"] + 50.0
+
+
+def test_episodes_flag_is_checked_before_anything_loads(tmp_path):
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "eval_goals.py"),
+                        str(tmp_path / "no_run"), "--episodes", "0"], capture_output=True, text=True)
+    assert r.returncode == 2 and "--episodes" in r.stderr and "0" in r.stderr, r.stderr

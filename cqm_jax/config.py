@@ -218,6 +218,9 @@ class Config:
     # paper's one D_KL(p_gf || p_ag)): one KL over the examples of all goals. No effect with one
     # final goal. Why: in Point3WayMaze the one KL read alpha 1 with 23 of 31 route cells and no
     # goal cell covered; per goal, only at 30-31 (benchmarks/results/kde_calibration_point3way_cpu.md).
+    # Measured (CPU small nets, 2 paired seeds, 600k): worse, one goal stayed uncovered and alpha
+    # stayed < 0.3, success 0.34 / 0.52 against 0.54 / 0.88
+    # (benchmarks/results/point3way_cpu_small_session26).
     alpha_per_goal: float = 0.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")

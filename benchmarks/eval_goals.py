@@ -11,8 +11,11 @@ goal, runs ``--episodes`` evaluation episodes as the trainer does (fresh resets,
 from o_0 to that goal, waypoints followed by the deterministic policy: ``Trainer._rollout``
 with no exploration and no random actions) and prints per member and goal: ``success`` (at
 o_H), ``success_any`` (some o_t), ``final_distance`` (x-y at o_H) and ``plan_reaches`` (the
-share of plans whose graph reaches the goal's node rather than a fallback). Works for every
-env (one final goal: one column), state or image.
+share of plans whose graph reaches the goal's node rather than a fallback). Beside them, for
+state envs, ``buffer_visits``: the share of the member's RL-buffer episodes (its recent
+training episodes, any goal) that entered the goal's success disc at some step, i.e. whether
+training ever took it there. Works for every env (one final goal: one column), state or image
+(no ``buffer_visits`` for images).
 """
 
 from __future__ import annotations
@@ -46,6 +49,14 @@ def goal_episodes(trainer, m, hp, key, goal, n: int) -> dict:
             "plan_reaches": jnp.mean(plan.reachable.astype(jnp.float32))}
 
 
+def buffer_visits(obs: np.ndarray, size: int, goals_xy: np.ndarray, radius: float) -> np.ndarray:
+    """Share of the ``size`` filled episodes of a buffer's ``obs`` (n_episodes, H + 1, obs_size)
+    with some observation within ``radius`` (x-y) of each goal: (n_goals,)."""
+    xy = np.asarray(obs[:size, :, :2], np.float32)  # filled slots are the first ``size``
+    d = np.linalg.norm(xy[:, :, None, :] - goals_xy[None, None], axis=-1)  # (E, H + 1, G)
+    return np.mean(np.any(d <= radius, axis=1), axis=0) if size else np.zeros(len(goals_xy))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("run_dir")
@@ -76,17 +87,23 @@ def main(argv=None):
         out = jax.device_get(f(state.members, hp, jax.random.key(args.seed)))
     steps = int(state.env_steps)
     xy = np.asarray(env.xy(env.final_goals))
+    visits = None if trainer.image else np.stack([
+        buffer_visits(np.asarray(state.members.buffer.obs[i]), int(state.members.buffer.size[i]),
+                      xy, env.goal_radius) for i in range(len(labels))])
     rows = [dict(member=lab, goal=g, goal_xy=[float(v) for v in xy[g]], env_steps=steps,
-                 episodes=n, **{k: float(out[k][i, g]) for k in METRICS})
+                 episodes=n, **{k: float(out[k][i, g]) for k in METRICS},
+                 buffer_visits=None if visits is None else float(visits[i, g]))
             for i, lab in enumerate(labels) for g in range(xy.shape[0])]
     print(f"{cfg.env} at {steps:,} env steps: {n} evaluation episodes per member and final goal "
-          "(success / success_any / final distance / plans reaching the goal)")
+          "(success / success_any / final distance / plans reaching the goal"
+          + ("" if visits is None else " / buffer episodes entering its disc") + ")")
     print("| member | " + " | ".join(f"goal {g} ({xy[g, 0]:g}, {xy[g, 1]:g})"
                                      for g in range(xy.shape[0])) + " | mean success |")
     print("|---|" + "---|" * (xy.shape[0] + 1))
     for i, lab in enumerate(labels):
         cells = [f"{out['success'][i, g]:.2f} / {out['success_any'][i, g]:.2f} / "
                  f"{out['final_distance'][i, g]:.1f} / {out['plan_reaches'][i, g]:.2f}"
+                 + ("" if visits is None else f" / {visits[i, g]:.3f}")
                  for g in range(xy.shape[0])]
         print(f"| {lab} | " + " | ".join(cells) + f" | {np.mean(out['success'][i]):.2f} |")
     save_results(args.out, rows, run_dir=os.path.abspath(args.run_dir), env=cfg.env)

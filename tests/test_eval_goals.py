@@ -44,3 +44,14 @@ def test_episodes_flag_is_checked_before_anything_loads(tmp_path):
     r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "eval_goals.py"),
                         str(tmp_path / "no_run"), "--episodes", "0"], capture_output=True, text=True)
     assert r.returncode == 2 and "--episodes" in r.stderr and "0" in r.stderr, r.stderr
+
+
+def test_buffer_visits_counts_filled_episodes_entering_each_disc():
+    obs = np.zeros((4, 3, 6), np.float32)
+    obs[0, 2, :2] = (10.0, 0.0)  # episode 0 ends in goal 0's disc
+    obs[1, 1, :2] = (0.0, 10.4)  # episode 1 passes through goal 1's disc
+    obs[3, 0, :2] = (10.0, 0.0)  # slot 3 is not filled
+    goals = np.array([[10.0, 0.0], [0.0, 10.0]], np.float32)
+    np.testing.assert_allclose(eval_goals.buffer_visits(obs, 3, goals, 0.5), [1 / 3, 1 / 3])
+    np.testing.assert_allclose(eval_goals.buffer_visits(obs, 3, goals, 0.3), [1 / 3, 0.0])
+    np.testing.assert_allclose(eval_goals.buffer_visits(obs, 0, goals, 0.5), [0.0, 0.0])

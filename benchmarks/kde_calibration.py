@@ -12,9 +12,10 @@ env's beta/kappa (default the Point envs' -20/1), for
 - ``single``: the final goal as one observation (heading and velocities 0);
 - ``rest``: ``final_goal_samples`` without ``like`` (the env's agent at rest in the success disc);
 - ``like``: ``final_goal_samples(like=other achieved observations)`` (the trainer's choice);
-- ``like_maxgoal`` (n-way mazes only; not in the trainer): the ``like`` examples split by the
-  final goal they were placed at, one KL per goal against the same achieved set, the largest
-  kept, so that alpha waits until every goal is covered,
+- ``like_maxgoal`` (n-way mazes only; the trainer's ``alpha_per_goal 1``): the ``like``
+  examples split by the final goal they were placed at, one KL per goal against the same
+  achieved set (``curriculum.kde_kl_groups``), the largest kept, so that alpha waits until
+  every goal is covered,
 
 each in the full observation space and on x-y alone, at several bandwidths. CPU is enough
 (2000 x 2000 kernels). The calibration wanted: alpha 1 when the agent's states cover the goal
@@ -131,9 +132,10 @@ def main():
                     add(c, name, space, bw, float(cur.kde_kl(proj(p, space), proj(q, space), bw)))
                 if multi_goal:  # the largest of the KLs of each goal's own `like` examples
                     like = proj(ex["like"], space)
+                    _, group_kl, count = cur.kde_kl_groups(like, proj(q, space),
+                                                           jnp.asarray(nearest), n_goals, bw)
                     add(c, "like_maxgoal", space, bw,
-                        max(float(cur.kde_kl(like[nearest == g], proj(q, space), bw))
-                            for g in range(n_goals)))
+                        float(np.max(np.where(np.asarray(count) > 0, group_kl, -np.inf))))
     goal_at = [int(i) + 1 for i, c in enumerate(np.asarray(cells))
                if np.any(np.all(np.isclose(c[:2], goals_xy), axis=1))]
     print(f"{args.env}: route of {total} cells (final-goal cells covered from {goal_at} cells on); "

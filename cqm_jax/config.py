@@ -205,6 +205,9 @@ class Config:
     # spiral runs the critic read 8-15 steps for pairs 0-1 steps apart in its own buffer,
     # a floor under every edge that the cutoff of 7 cannot pass (benchmarks/inspect_run.py's
     # buffer-pair table; benchmarks/results/pointspiral_cpu_small_cutoff20_300k_session17).
+    # The Point3WayMaze preset's default since session 27: on the CPU's small nets 4 of 4 seeds
+    # reach all three goals with it (0.96-0.99 over the last 50k of 600k), 1 of 4 without
+    # (benchmarks/results/point3way_cpu_small_session27).
     graph_reach_terminal: float = 0.0
     # 1 (ours, session 24): the same for the agent's critic: its TD target is 0 at a transition
     # that reaches its (HER-relabelled) goal, as a goal-reaching task that ends on success has

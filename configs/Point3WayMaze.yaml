@@ -29,5 +29,5 @@ kde_bandwidth: 0.2
 # CPU with small nets, 600k env steps, 4 seeds (benchmarks/results/point3way_cpu_small_session27/):
 # success over the last 50k 0.96-0.99 with it against 0.42-0.88 without (same root seeds), and
 # every seed reaches all three goals; without it 3 of 4 never reached goal (24, -8) and the graph
-# was in 35-54 pieces. Not yet measured with this preset's sizes (no GPU since session 19).
+# was in 43-54 pieces. Not yet measured with this preset's sizes (no GPU since session 19).
 graph_reach_terminal: 1.0

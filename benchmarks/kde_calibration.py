@@ -14,8 +14,8 @@ env's beta/kappa (default the Point envs' -20/1), for
 - ``like``: ``final_goal_samples(like=other achieved observations)`` (the trainer's choice);
 - ``like_maxgoal`` (n-way mazes only; the trainer's ``alpha_per_goal 1``): the ``like``
   examples split by the final goal they were placed at, one KL per goal against the same
-  achieved set (``curriculum.kde_kl_groups``), the largest kept, so that alpha waits until
-  every goal is covered,
+  achieved set (``curriculum.kde_kl_by_goal``, as the trainer), the largest kept, so that
+  alpha waits until every goal is covered,
 
 each in the full observation space and on x-y alone, at several bandwidths. CPU is enough
 (2000 x 2000 kernels). The calibration wanted: alpha 1 when the agent's states cover the goal
@@ -123,19 +123,14 @@ def main():
         q = obs[jax.random.randint(jax.random.PRNGKey(2), (n,), 0, obs.shape[0])]
         other = obs[jax.random.randint(jax.random.PRNGKey(3), (n,), 0, obs.shape[0])]
         ex = dict(examples, like=env.final_goal_samples(jax.random.PRNGKey(5), n, like=other))
-        if multi_goal:  # which final goal each `like` example was placed at (nearest, in x-y)
-            nearest = np.argmin(np.linalg.norm(np.asarray(ex["like"])[:, None, :2]
-                                               - goals_xy[None], axis=-1), axis=1)
         for bw in [float(b) for b in args.bandwidths.split(",")]:
             for space in ("obs", "xy"):
                 for name, p in ex.items():
                     add(c, name, space, bw, float(cur.kde_kl(proj(p, space), proj(q, space), bw)))
                 if multi_goal:  # the largest of the KLs of each goal's own `like` examples
-                    like = proj(ex["like"], space)
-                    _, group_kl, count = cur.kde_kl_groups(like, proj(q, space),
-                                                           jnp.asarray(nearest), n_goals, bw)
-                    add(c, "like_maxgoal", space, bw,
-                        float(np.max(np.where(np.asarray(count) > 0, group_kl, -np.inf))))
+                    _, largest = cur.kde_kl_by_goal(proj(ex["like"], space), proj(q, space),
+                                                    ex["like"][:, :2], goals_xy, bw)
+                    add(c, "like_maxgoal", space, bw, float(largest))
     goal_at = [int(i) + 1 for i, c in enumerate(np.asarray(cells))
                if np.any(np.all(np.isclose(c[:2], goals_xy), axis=1))]
     print(f"{args.env}: route of {total} cells (final-goal cells covered from {goal_at} cells on); "

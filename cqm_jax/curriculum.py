@@ -183,6 +183,20 @@ def kde_kl_groups(samples_p: jax.Array, samples_q: jax.Array, groups: jax.Array,
     return kl, group_kl, count
 
 
+def kde_kl_by_goal(samples_p: jax.Array, samples_q: jax.Array, p_xy: jax.Array, goals_xy,
+                   bandwidth: float | jax.Array = 0.1, chunk_size: int = 1024):
+    """:func:`kde_kl_groups` with each p sample grouped by the final goal nearest its x-y
+    ``p_xy`` (N, 2) among ``goals_xy`` (G, 2): returns ``(kl, largest)``, the whole set's KL
+    and the largest KL of a goal that has samples (n-way mazes' ``alpha_per_goal``)."""
+    goals_xy = jnp.asarray(goals_xy, jnp.float32)
+    if goals_xy.ndim != 2 or goals_xy.shape[1] != 2:
+        raise ValueError(f"goals_xy: must be (n_goals, 2), got {goals_xy.shape}")
+    d2 = jnp.sum((p_xy[:, None, :] - goals_xy[None]) ** 2, -1)
+    kl, group_kl, count = kde_kl_groups(samples_p, samples_q, jnp.argmin(d2, 1),
+                                        goals_xy.shape[0], bandwidth, chunk_size=chunk_size)
+    return kl, jnp.max(jnp.where(count > 0, group_kl, -jnp.inf))
+
+
 def mixture_alpha(kl: jax.Array, beta: float | jax.Array, kappa: float | jax.Array) -> jax.Array:
     """Eq. 6's mixture weight ``alpha = 1 / max(beta + kappa * KL, 1)`` in (0, 1].
 

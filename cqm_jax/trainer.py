@@ -516,10 +516,7 @@ class Trainer:
         goals = np.asarray(self.env.final_goals, np.float32)[:, :2]
         if goals.shape[0] == 1:
             return curr_lib.kde_kl(final, achieved, bandwidth)
-        d2 = jnp.sum((final_states[:, None, :2] - goals[None]) ** 2, -1)
-        kl, group_kl, count = curr_lib.kde_kl_groups(final, achieved, jnp.argmin(d2, 1),
-                                                      goals.shape[0], bandwidth)
-        worst = jnp.max(jnp.where(count > 0, group_kl, -jnp.inf))
+        kl, worst = curr_lib.kde_kl_by_goal(final, achieved, final_states[:, :2], goals, bandwidth)
         return jnp.where(graph_lib.switch_on(per_goal), worst, kl)
 
     def state_kl(self, vb: VQBufferState, k_achieved, k_like, k_final, n: int, bandwidth,

@@ -165,6 +165,20 @@ def test_kde_kl_groups_are_each_groups_own_kl():
         cur.kde_kl_groups(p, q, groups, 0)
 
 
+def test_kde_kl_by_goal_groups_by_nearest_goal_and_keeps_the_largest():
+    """``kde_kl_by_goal``: samples grouped by the goal nearest their x-y; the largest KL is
+    over the goals that have samples (goal 2 has none), the whole set's KL is ``kde_kl``'s."""
+    p, q = gaussian_samples(3, 300)
+    p = p.at[200:].add(jnp.array([6.0, 0.0]))
+    goals_xy = np.array([[0.0, 0.0], [6.0, 0.0], [-50.0, 0.0]], np.float32)
+    p_xy = jnp.where(jnp.arange(300)[:, None] < 200, jnp.array([0.4, -0.3]), jnp.array([5.2, 0.9]))
+    kl, largest = cur.kde_kl_by_goal(p, q, p_xy, goals_xy, 0.2)
+    np.testing.assert_allclose(float(kl), float(kde_kl(p, q, 0.2)), rtol=1e-5)
+    np.testing.assert_allclose(float(largest), float(kde_kl(p[200:], q, 0.2)), rtol=1e-5)
+    with pytest.raises(ValueError, match="goals_xy"):
+        cur.kde_kl_by_goal(p, q, p_xy, goals_xy[:, :1], 0.2)
+
+
 def test_mixture_alpha_limits():
     a = cur.mixture_alpha
     assert float(a(0.0, -20.0, 1.0)) == 1.0  # covered: final goal always

@@ -49,12 +49,17 @@ def goal_episodes(trainer, m, hp, key, goal, n: int) -> dict:
             "plan_reaches": jnp.mean(plan.reachable.astype(jnp.float32))}
 
 
-def buffer_visits(obs: np.ndarray, size: int, goals_xy: np.ndarray, radius: float) -> np.ndarray:
+def buffer_visits(obs: np.ndarray, size: int, goals: np.ndarray, reached) -> np.ndarray:
     """Share of the ``size`` filled episodes of a buffer's ``obs`` (n_episodes, H + 1, obs_size)
-    with some observation within ``radius`` (x-y) of each goal: (n_goals,)."""
-    xy = np.asarray(obs[:size, :, :2], np.float32)  # filled slots are the first ``size``
-    d = np.linalg.norm(xy[:, :, None, :] - goals_xy[None, None], axis=-1)  # (E, H + 1, G)
-    return np.mean(np.any(d <= radius, axis=1), axis=0) if size else np.zeros(len(goals_xy))
+    with some observation that reaches each of ``goals`` (n_goals, goal_size) by the env's
+    batched ``reached(achieved, goal)`` (``env.goal_reached``): (n_goals,)."""
+    import jax.numpy as jnp
+
+    if not size:
+        return np.zeros(len(goals))
+    hit = np.asarray(reached(jnp.asarray(obs[:size, :, None, :]),  # filled slots: the first
+                             jnp.asarray(goals)[None, None]))      # ``size``; (E, H + 1, G)
+    return np.mean(np.any(hit, axis=1), axis=0)
 
 
 def main(argv=None):
@@ -89,7 +94,7 @@ def main(argv=None):
     xy = np.asarray(env.xy(env.final_goals))
     visits = None if trainer.image else np.stack([
         buffer_visits(np.asarray(state.members.buffer.obs[i]), int(state.members.buffer.size[i]),
-                      xy, env.goal_radius) for i in range(len(labels))])
+                      np.asarray(env.final_goals), env.goal_reached) for i in range(len(labels))])
     rows = [dict(member=lab, goal=g, goal_xy=[float(v) for v in xy[g]], env_steps=steps,
                  episodes=n, **{k: float(out[k][i, g]) for k in METRICS},
                  buffer_visits=None if visits is None else float(visits[i, g]))

@@ -1,14 +1,17 @@
 """benchmarks/eval_goals.py: per-goal evaluation episodes of a member, and its flag check."""
 
+import functools
 import os
 import subprocess
 import sys
+import types
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
+from envs_mjx.task import XYGoalTask
 from cqm_jax import config as config_lib
 from cqm_jax.trainer import hparams_from_config, make_train
 
@@ -52,6 +55,8 @@ def test_buffer_visits_counts_filled_episodes_entering_each_disc():
     obs[1, 1, :2] = (0.0, 10.4)  # episode 1 passes through goal 1's disc
     obs[3, 0, :2] = (10.0, 0.0)  # slot 3 is not filled
     goals = np.array([[10.0, 0.0], [0.0, 10.0]], np.float32)
-    np.testing.assert_allclose(eval_goals.buffer_visits(obs, 3, goals, 0.5), [1 / 3, 1 / 3])
-    np.testing.assert_allclose(eval_goals.buffer_visits(obs, 3, goals, 0.3), [1 / 3, 0.0])
-    np.testing.assert_allclose(eval_goals.buffer_visits(obs, 0, goals, 0.5), [0.0, 0.0])
+    within = lambda r: functools.partial(XYGoalTask.goal_reached,  # the envs' own predicate
+                                         types.SimpleNamespace(xy=XYGoalTask.xy, goal_radius=r))
+    np.testing.assert_allclose(eval_goals.buffer_visits(obs, 3, goals, within(0.5)), [1 / 3, 1 / 3])
+    np.testing.assert_allclose(eval_goals.buffer_visits(obs, 3, goals, within(0.3)), [1 / 3, 0.0])
+    np.testing.assert_allclose(eval_goals.buffer_visits(obs, 0, goals, within(0.5)), [0.0, 0.0])

@@ -38,6 +38,15 @@ env's radius, and a better policy takes a shorter way). Late in a run many pairs
 sitting at its goal (distance 0 for any k), so the table is repeated over the pairs whose x-y
 lie farther apart than the goal radius, with their share.
 
+Critic against the maze (every env, ``geodesic_check``): the same pairs' free-space geodesic
+(``maze.free_space_geodesic``: the shortest x-y way round the walls grown by the collision
+radius), the lower bound the other way. The point moves at most 1 per step, so from o_t it
+needs at least ``geodesic - goal_radius`` steps to reach o_{t+k}'s disc, and a critic reading
+``d + 1`` below that overrates its policy (optimistic); the table gives the median of
+``(d + 1) / (geodesic - goal_radius)`` and the share of pairs under 1, over pairs farther apart
+than ``goal_radius + 1``. For the ant (no speed bound) the ratio is steps per unit of way. The
+path probes' geodesic from the origin is printed with their table.
+
 How far the agent goes (every env, ``episode_excursions``): per episode, the farthest x-y
 distance from the episode's first observation, as the median over the member's last 64
 buffer episodes and over its random-phase episodes (the first ``random_iters * num_envs``,
@@ -99,6 +108,32 @@ def episode_excursions(xy_of, obs, size, slots, valid):
     xy = xy_of(obs[slots])  # (n, H + 1, 2)
     far = jnp.max(jnp.linalg.norm(xy - xy[:, :1], axis=-1), axis=1)
     return jnp.nanmedian(jnp.where(valid & (slots < jnp.maximum(size, 1)), far, jnp.nan))
+
+
+def geodesic_check(pair_d, pair_xy, spec, goal_radius: float, radius: float) -> dict:
+    """The critic's TemporalDist on buffer pairs against the pairs' free-space maze geodesic
+    (``maze.free_space_geodesic`` with collision ``radius``). ``pair_d`` (K, P) readings and
+    ``pair_xy`` (K, P, 2, 2) the x-y of each pair's ends, per gap k. Over the pairs whose
+    geodesic exceeds ``goal_radius + 1`` (reaching the goal disc takes the point at least
+    ``geodesic - goal_radius`` steps, and a goal reached on step n reads n - 1): per k the
+    median geodesic, the median of ``(d + 1) / (geodesic - goal_radius)`` (at least 1 for a
+    point critic that does not overrate its policy; for the ant, steps per unit of geodesic)
+    and the share with ``d + 1 < geodesic - goal_radius``, and how many pairs counted."""
+    from envs_mjx import maze as maze_lib
+
+    d = np.asarray(pair_d, np.float64)
+    xy = np.asarray(pair_xy, np.float64)
+    geo = maze_lib.free_space_geodesic(spec, xy[..., 0, :].reshape(-1, 2),
+                                       xy[..., 1, :].reshape(-1, 2), radius).reshape(d.shape)
+    far = np.isfinite(geo) & (geo > goal_radius + 1.0)
+    out = {"geodesic": [], "ratio": [], "below": [], "count": []}
+    for dk, gk, fk in zip(d, geo, far):
+        ratio = (dk[fk] + 1.0) / (gk[fk] - goal_radius)
+        out["count"].append(int(fk.sum()))
+        out["geodesic"].append(float(np.median(gk[fk])) if fk.any() else float("nan"))
+        out["ratio"].append(float(np.median(ratio)) if fk.any() else float("nan"))
+        out["below"].append(float(np.mean(ratio < 1.0)) if fk.any() else float("nan"))
+    return out
 
 
 def graph_structure(edge_dist, geodesic, node_mask, cutoff: float) -> dict:
@@ -217,7 +252,7 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     share = jnp.zeros(g.node_mask.shape[0]).at[jnp.maximum(idx, 0)].add(1.0) / n_picks
     plan = graph_lib.plan_path(graph, gstart, goal, dist, cfg.max_waypoints, hp["planning"])
     buf = m.buffer
-    pair_d, moving_d, moving = [], [], []
+    pair_d, moving_d, moving, pair_all, pair_xy = [], [], [], [], []
     for k in pair_ks(buf.obs.shape[1]):
         k_pairs = jax.random.fold_in(key, 100 + k)
         a, b = buffer_pairs(buf.obs, buf.size, buf.insert_pos, k, k_pairs)
@@ -229,6 +264,8 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
         pair_d.append(jnp.median(d))
         moving_d.append(jnp.nanmedian(jnp.where(move, d, jnp.nan)))
         moving.append(jnp.mean(move))
+        pair_all.append(d)
+        pair_xy.append(jnp.stack([env.xy(sa), env.xy(sb)], axis=1))
     pair_d, moving_d, moving = jnp.stack(pair_d), jnp.stack(moving_d), jnp.stack(moving)
     states = buf.states if trainer.image else buf.obs
     n_ep = states.shape[0]
@@ -248,6 +285,7 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
             "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final,
             "probe_d": probe_d, "probe_d_landmark_start": probe_d_q, "buffer_pair_d": pair_d,
             "buffer_pair_d_moving": moving_d, "buffer_pair_moving": moving,
+            "buffer_pair_d_all": jnp.stack(pair_all), "buffer_pair_xy": jnp.stack(pair_xy),
             "excursion_recent": excursion_recent, "excursion_random": excursion_random}
 
 
@@ -288,6 +326,17 @@ def main():
     np.savez_compressed(os.path.join(out_dir, "diag.npz"), labels=np.array(labels),
                         env_steps=int(state.env_steps), **out)
 
+    # the maze geodesic of the buffer pairs: the point's wall rule keeps its centre 0.4 from a
+    # wall face; the ant's sphere torso (radius 0.25) may come nearer, so a smaller radius there
+    # (a shorter geodesic: still a lower bound on the torso's way)
+    from envs_mjx import ant as ant_lib
+    from envs_mjx import maze as maze_lib
+    from envs_mjx import point as point_lib
+    radius = 0.2 if isinstance(env, ant_lib.AntMazeEnv) else point_lib.AGENT_RADIUS
+    geo_checks = [geodesic_check(out["buffer_pair_d_all"][i], out["buffer_pair_xy"][i],
+                                 env.spec, env.goal_radius, radius) for i in range(len(labels))]
+    probe_geo = (maze_lib.free_space_geodesic(env.spec, np.zeros_like(probe_xy), probe_xy, radius)
+                 if len(probe_xy) else np.zeros(0))
     rows = []
     probe_len = probe_len.tolist()
     buffer_ks = pair_ks(state.members.buffer.obs.shape[2])
@@ -320,6 +369,10 @@ def main():
                                               for v in out["buffer_pair_d_moving"][i]],
                      "buffer_pair_moving": [round(float(v), 3)
                                             for v in out["buffer_pair_moving"][i]],
+                     "buffer_pair_geodesic": [round(v, 2) for v in geo_checks[i]["geodesic"]],
+                     "buffer_pair_steps_per_unit": [round(v, 3) for v in geo_checks[i]["ratio"]],
+                     "buffer_pair_below_bound": [round(v, 3) for v in geo_checks[i]["below"]],
+                     "buffer_pair_far_count": geo_checks[i]["count"],
                      "excursion_recent": float(out["excursion_recent"][i]),
                      "excursion_random": float(out["excursion_random"][i]) if random_kept
                      else float("nan")})
@@ -337,7 +390,9 @@ def main():
                               **graph_structure(rc["edge_dist"][i, j], rc["geodesic"][i, j],
                                                 rc["node_mask"][i, j], c)})
     with open(os.path.join(out_dir, "diag.json"), "w") as fh:
-        json.dump({"env_steps": int(state.env_steps), "chunk": prog.get("chunk"), "rows": rows,
+        json.dump({"env_steps": int(state.env_steps), "chunk": prog.get("chunk"),
+                   "geodesic_radius": radius,
+                   "probe_geodesic": [round(float(v), 2) for v in probe_geo], "rows": rows,
                    **({"recut": recut} if recut else {})}, fh, indent=1)
 
     import matplotlib
@@ -392,7 +447,9 @@ def main():
 
     if probe_len:
         table("TemporalDist(start -> path cell) against path length "
-              + " ".join(f"{v:g}" for v in probe_len), "probe_d")
+              + " ".join(f"{v:g}" for v in probe_len)
+              + "\n  (free-space maze geodesic from the origin: "
+              + " ".join(f"{v:.1f}" for v in probe_geo) + ")", "probe_d")
         table("the same from psi(phi(o_0)) (the start's landmark: its heading and velocities)",
               "probe_d_landmark_start")
     table("TemporalDist(o_t -> o_{t+k}) on the last 64 buffer episodes (median of 512), k "
@@ -400,6 +457,11 @@ def main():
     table("the same over the pairs whose x-y lie farther apart than the goal radius (moving)",
           "buffer_pair_d_moving")
     table("share of such pairs", "buffer_pair_moving", "5.2f")
+    table(f"their free-space maze geodesic (median over pairs farther than goal radius + 1 "
+          f"apart along it; collision radius {radius:g})", "buffer_pair_geodesic")
+    table("(d + 1) / (geodesic - goal radius) over those pairs, median: the point needs at least "
+          "1 step a unit, so < 1 overrates the policy", "buffer_pair_steps_per_unit", "5.2f")
+    table("share of those pairs read below that bound", "buffer_pair_below_bound", "5.2f")
     print(f"{'member':>28} excursion: last 64 episodes, random phase (median farthest x-y "
           "from the episode's start)")
     for row in rows:

@@ -267,3 +267,78 @@ def maze_mjcf(spec: MazeSpec, agent_body: str, *, option: str = "", default: str
   {actuator}
 </mujoco>
 """
+
+
+def free_space_geodesic(spec: MazeSpec, a, b, radius: float = 0.4, chunk: int = 256) -> np.ndarray:
+    """Shortest x-y path lengths from points ``a`` to points ``b`` (each ``(n, 2)`` or ``(2,)``)
+    through the free space of an agent centre that keeps ``radius`` from every wall: the
+    complement of the wall cells' boxes grown by ``radius > 0`` (the point's wall rule, whose
+    segments lie ``scale/2 + radius`` from a wall cell's centre; for the ant a lower bound, its
+    body is wider). Exact for that polygonal domain: a shortest path bends only at the grown
+    boxes' corners, so it is the visibility graph over those corners (Floyd-Warshall over them,
+    then each pair's best entry and exit corners, or the straight segment where nothing blocks
+    it). NumPy, float64; for analysis, not for the trainer. Pass agent positions: a point inside
+    a grown box (never a position of the point, whose wall rule keeps it out) gets inf or a
+    distance that means nothing.
+
+    The point agent moves at most 1 per env step (``|a0| <= 1``, plus the reset velocities'
+    drift), so ``free_space_geodesic(x_t, x_{t+k}) <= k`` (about) along any of its trajectories,
+    and reaching a goal disc of radius ``r`` from ``x`` takes at least ``geodesic - r`` steps.
+    """
+    if not (np.isfinite(radius) and radius > 0):
+        # at 0 neighbouring boxes only touch, and the open boxes' seams would let paths through
+        raise ValueError(f"radius: must be positive, got {radius!r}")
+    a = np.atleast_2d(np.asarray(a, np.float64))
+    b = np.atleast_2d(np.asarray(b, np.float64))
+    if a.shape != b.shape or a.shape[-1] != 2:
+        raise ValueError(f"a, b: expected two (n, 2) arrays of x-y, got {a.shape} and {b.shape}")
+    cells = spec.wall_cells(border=True)
+    e = spec.scale / 2 + radius
+    ctr = np.array([spec.cell_center(i, j) for i, j in cells], np.float64).reshape(-1, 2)
+    lo, hi = ctr - e, ctr + e
+    eps = 1e-7 * max(1.0, spec.scale)
+    corners = np.concatenate([np.stack([lo[:, 0], lo[:, 1]], 1), np.stack([lo[:, 0], hi[:, 1]], 1),
+                              np.stack([hi[:, 0], lo[:, 1]], 1), np.stack([hi[:, 0], hi[:, 1]], 1)])
+    inside = np.any(np.all((corners[:, None] > lo[None] + eps) & (corners[:, None] < hi[None] - eps),
+                           axis=-1), axis=1)
+    row, col = spec.cell_of(corners[:, 0], corners[:, 1])
+    rows, cols = spec.shape
+    on_grid = (row >= 0) & (row < rows) & (col >= 0) & (col < cols)
+    free_cell = on_grid & spec.free[np.clip(row, 0, rows - 1), np.clip(col, 0, cols - 1)]
+    verts = np.unique(corners[~inside & free_cell], axis=0)
+    lo_s, hi_s = lo + eps, hi - eps  # open boxes: a path may run along a face or touch a corner
+
+    def clear(p, q):
+        """(..., 2) segments p -> q: True where no grown box's interior is crossed."""
+        d = (q - p)[..., None, :]
+        pp = p[..., None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (lo_s - pp) / d, (hi_s - pp) / d
+        flat = d == 0
+        within = (pp > lo_s) & (pp < hi_s)
+        near = np.where(flat, np.where(within, -np.inf, np.inf), np.minimum(t1, t2))
+        far = np.where(flat, np.where(within, np.inf, -np.inf), np.maximum(t1, t2))
+        enter = np.maximum(np.maximum(near[..., 0], near[..., 1]), 0.0)
+        leave = np.minimum(np.minimum(far[..., 0], far[..., 1]), 1.0)
+        return ~np.any(enter < leave, axis=-1)
+
+    n_v = verts.shape[0]
+    vv = np.linalg.norm(verts[:, None] - verts[None], axis=-1)
+    graph = np.where(clear(np.broadcast_to(verts[:, None], (n_v, n_v, 2)),
+                           np.broadcast_to(verts[None], (n_v, n_v, 2))), vv, np.inf)
+    np.fill_diagonal(graph, 0.0)
+    for k in range(n_v):
+        graph = np.minimum(graph, graph[:, k, None] + graph[None, k, :])
+    out = np.empty(a.shape[0])
+    for s in range(0, a.shape[0], chunk):
+        pa, pb = a[s:s + chunk], b[s:s + chunk]
+        m = pa.shape[0]
+        to_v = lambda p: np.where(clear(np.broadcast_to(p[:, None], (m, n_v, 2)),
+                                        np.broadcast_to(verts[None], (m, n_v, 2))),
+                                  np.linalg.norm(p[:, None] - verts[None], axis=-1), np.inf)
+        da, db = to_v(pa), to_v(pb)
+        via = np.min(da + np.min(graph[None] + db[:, None, :], axis=2), axis=1) \
+            if n_v else np.full(m, np.inf)
+        direct = np.where(clear(pa, pb), np.linalg.norm(pa - pb, axis=-1), np.inf)
+        out[s:s + chunk] = np.minimum(direct, via)
+    return out

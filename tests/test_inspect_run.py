@@ -81,3 +81,24 @@ def test_episode_excursions_take_the_farthest_point_of_each_valid_episode():
     assert float(inspect_run.episode_excursions(xy, obs, 2, jnp.arange(4), True)) == 0.5
     # nothing valid: NaN
     assert np.isnan(float(inspect_run.episode_excursions(xy, obs, 4, jnp.arange(4), False)))
+
+
+def test_geodesic_check_sets_readings_against_the_way_round_the_wall():
+    """PointNMaze, start to goal: the way round the wall is 2 hypot(6.4, 1.6) + 4.8 = 17.99
+    (the chord is 8). A reading of 34 is above the bound (d + 1) / (17.99 - 0.5) >= 1, one of 5
+    (what the chord would allow) below it; a pair 0.3 apart does not count (under goal radius
+    + 1). Along the open corridor x = 8 the way is the chord, 4: readings 2, 2.5, 9 give
+    ratios 3/3.5, 1, 10/3.5."""
+    import envs_mjx
+
+    spec = envs_mjx.make("PointNMaze").spec
+    way = 2 * np.hypot(6.4, 1.6) + 4.8
+    xy = np.array([[[[0.0, 0.0], [0.0, 8.0]], [[0.0, 0.0], [0.0, 8.0]], [[0.0, 0.0], [0.3, 0.0]]],
+                   [[[8.0, 0.0], [8.0, 4.0]], [[8.0, 0.0], [8.0, 4.0]], [[8.0, 0.0], [8.0, 4.0]]]])
+    d = np.array([[34.0, 5.0, 0.0], [2.0, 2.5, 9.0]])
+    out = inspect_run.geodesic_check(d, xy, spec, goal_radius=0.5, radius=0.4)
+    assert out["count"] == [2, 3]
+    np.testing.assert_allclose(out["geodesic"], [way, 4.0])
+    np.testing.assert_allclose(out["ratio"], [np.median([35 / (way - 0.5), 6 / (way - 0.5)]),
+                                              3.5 / 3.5])
+    np.testing.assert_allclose(out["below"], [0.5, 1 / 3])

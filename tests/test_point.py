@@ -154,6 +154,14 @@ def test_jit_vmap_smoke_and_random_steps_never_enter_walls(name):
     dx = np.maximum(np.abs(obs[:, None, 0] - boxes[None, :, 0]) - boxes[None, :, 2], 0)
     dy = np.maximum(np.abs(obs[:, None, 1] - boxes[None, :, 1]) - boxes[None, :, 3], 0)
     assert np.hypot(dx, dy).min() >= 0.4 - 1e-4
+    # the point moves at most 1 per step (plus the reset velocities' drift), so the free-space
+    # geodesic between observations k steps apart is at most about k, and never below the chord
+    xy = obs[:, :2].astype(np.float64).reshape(n_steps, n_envs, 2)
+    for k in (1, 10, 60):
+        a, b = xy[:-k].reshape(-1, 2)[::7], xy[k:].reshape(-1, 2)[::7]
+        geo = maze_lib.free_space_geodesic(env.spec, a, b)
+        assert np.isfinite(geo).all() and (geo <= 1.02 * k + 1e-6).all(), (k, geo.max())
+        assert (geo >= np.linalg.norm(a - b, axis=-1) - 1e-9).all()
 
 
 SPEC_TABLE = {  # name: (size, goals, radius, horizon)
@@ -190,6 +198,30 @@ def test_shortest_cell_path():
     assert all(spiral.free[i, j] for i, j in path) and len(set(path)) == len(path)
     with pytest.raises(ValueError, match="goal_cell"):
         maze_lib.shortest_cell_path(spec, (0, 0))  # a wall cell: never reached
+
+
+def test_free_space_geodesic_goes_round_the_walls():
+    """PointNMaze (BBBBB BR..B BBB.B BG..B BBBBB, scale 4): the wall row's cells, grown by the
+    collision radius 0.4, make one box x in [-6.4, 6.4], y in [1.6, 6.4]. From the start to
+    the goal the shortest way bends at its corners (6.4, 1.6) and (6.4, 6.4); in the open it is
+    the chord; it is symmetric, and the grown radius lengthens it."""
+    spec = envs_mjx.make("PointNMaze").spec
+    a = np.array([[0.0, 0.0], [0.0, 0.0], [8.0, 0.0], [0.0, 8.0], [-1.0, 0.5]])
+    b = np.array([[0.0, 8.0], [4.0, 0.0], [0.0, 8.0], [0.0, 0.0], [8.0, 1.0]])
+    corner = np.hypot(6.4, 1.6)
+    want = [2 * corner + 4.8, 4.0, np.hypot(1.6, 6.4) + corner, 2 * corner + 4.8,
+            np.hypot(9.0, 0.5)]
+    np.testing.assert_allclose(maze_lib.free_space_geodesic(spec, a, b), want, rtol=1e-9)
+    np.testing.assert_allclose(maze_lib.free_space_geodesic(spec, [0.0, 0.0], [0.0, 8.0], 0.1),
+                               2 * np.hypot(6.1, 1.9) + 4.2, rtol=1e-9)
+    spiral = envs_mjx.make("PointSpiralMaze")
+    g = maze_lib.free_space_geodesic(spiral.spec, [0.0, 0.0], spiral.final_goals[0, :2])
+    # longer than the chord, shorter than the 10 cell steps of the cell path through centres
+    assert np.hypot(8, 16) * 1.5 < g[0] < 40.0
+    with pytest.raises(ValueError, match="a, b"):
+        maze_lib.free_space_geodesic(spec, np.zeros((3, 2)), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="radius"):
+        maze_lib.free_space_geodesic(spec, np.zeros((3, 2)), np.zeros((3, 2)), radius=0.0)
 
 
 def test_reward_and_goal_test():

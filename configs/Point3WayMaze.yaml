@@ -24,10 +24,3 @@ kappa: 1.0
 # arrives with one heading; at 0.2 it is 1 there and ~0 half a maze away
 # (benchmarks/kde_calibration.py, results in benchmarks/results/kde_calibration_pointn_*).
 kde_bandwidth: 0.2
-# Ours (session 27): the graph critic's TD target ends at the goal's first reach
-# (graph_reach_terminal, cqm_jax/config.py says why; 0 gives the paper's target). On the 2-core
-# CPU with small nets, 600k env steps, 4 seeds (benchmarks/results/point3way_cpu_small_session27/):
-# success over the last 50k 0.96-0.99 with it against 0.42-0.88 without (same root seeds), and
-# every seed reaches all three goals; without it 3 of 4 never reached goal (24, -8) and the graph
-# was in 43-54 pieces. Not yet measured with this preset's sizes (no GPU since session 19).
-graph_reach_terminal: 1.0

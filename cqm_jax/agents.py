@@ -20,8 +20,9 @@ What feeds it is the traced 0/1 hparam ``norm_from_rollouts`` (ours):
 
 Losses (B = batch, y clipped to [-1/(1-gamma), 0] since rewards are 0/-1 and there is no
 termination: every transition bootstraps, unless the traced 0/1 ``agent_reach_terminal`` /
-``graph_reach_terminal`` (ours, off by default) end the agent's / the graph critic's target
-at a transition whose reward is 0, y = 0; on images read o, g as features, see below):
+``graph_reach_terminal`` (ours; the first off by default, the second on since session 28) end
+the agent's / the graph critic's target at a transition whose reward is 0, y = 0; on images
+read o, g as features, see below):
 - TD3 (Fujimoto et al. 2018) critic: `y = r + gamma * min_i Q'_i(o', clip(pi'(o', g) + eps), g)`,
   `eps = clip(N(0, policy_noise^2), +-noise_clip)` (in unit actions, i.e. scaled by a_max;
   noise_clip 0.5 is TD3's default, the paper does not give one);
@@ -81,7 +82,7 @@ from cqm_jax.networks import (
 
 AGENT_KINDS = ("td3", "sac")
 _COMMON_HPARAMS = {"actor_lr": 1e-4, "critic_lr": 1e-3, "tau": 0.005, "norm_from_rollouts": 1.0,
-                   "graph_reach_terminal": 0.0, "agent_reach_terminal": 0.0}
+                   "graph_reach_terminal": 1.0, "agent_reach_terminal": 0.0}
 _KIND_HPARAMS = {
     "td3": {"expl_noise": 0.1, "random_eps": 0.2, "policy_noise": 0.05, "noise_clip": 0.5,
             "action_l2": 0.01},
@@ -98,7 +99,8 @@ def _check_kind(kind: str) -> None:
 
 def default_agent_hparams(kind: str) -> dict:
     """The paper's values (SPEC section 2) as float32 scalars; SAC's alpha_lr (3e-4) and
-    target_entropy (-1 per action dimension) are ours."""
+    target_entropy (-1 per action dimension) and ``graph_reach_terminal`` 1 (the trainer's
+    default, ``config.py`` says why) are ours."""
     _check_kind(kind)
     values = {**_COMMON_HPARAMS, **_KIND_HPARAMS[kind]}
     return {name: jnp.float32(v) for name, v in values.items()}
@@ -368,9 +370,9 @@ class Agent:
         ``terminal`` on (a traced 0/1: ``graph_reach_terminal`` for the graph critic,
         ``agent_reach_terminal`` for the agent's): a transition that reaches its goal (reward 0)
         ends there, y = 0, so Q counts the steps to the goal's first reach (Eq. 3's derivation,
-        ``temporal_distance``'s convention); off (the default): y = r + gamma V' always, and Q
-        also counts the steps spent outside the radius after the reach, i.e. how well the policy
-        stays on the goal. Rewards are 0 (reached) or -1."""
+        ``temporal_distance``'s convention); off (the paper's reward): y = r + gamma V' always,
+        and Q also counts the steps spent outside the radius after the reach, i.e. how well the
+        policy stays on the goal. Rewards are 0 (reached) or -1."""
         stop = (terminal > 0.5) & (reward > -0.5)
         return jnp.clip(reward + self.gamma * jnp.where(stop, 0.0, v_next), self.q_min, 0.0)
 

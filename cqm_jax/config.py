@@ -196,19 +196,25 @@ class Config:
     # its codes split body states and every decoded code sits near the mean position: every
     # landmark within ~1.5 of the start for 291k steps (benchmarks/results/antumaze_h100_session8).
     stored_landmarks: float = 0.0
-    # 1 (ours, session 17): the graph critic's TD target ends at a transition that reaches its
-    # goal (y = 0 where the reward is 0), so TemporalDist counts the steps to the first reach, as
-    # Eq. 3's derivation assumes; 0 (the default, what the paper's reward and SPEC give):
-    # y = r + gamma Q' everywhere, so Q(o, g) also counts the steps the policy spends outside
-    # the radius after reaching g. Why: HER's future goals are always >= 1 step ahead, so the
-    # pair (o, g = o) that every reach bootstraps from is never a training input; on the CPU
-    # spiral runs the critic read 8-15 steps for pairs 0-1 steps apart in its own buffer,
-    # a floor under every edge that the cutoff of 7 cannot pass (benchmarks/inspect_run.py's
-    # buffer-pair table; benchmarks/results/pointspiral_cpu_small_cutoff20_300k_session17).
-    # The Point3WayMaze preset's default since session 27: on the CPU's small nets 4 of 4 seeds
-    # reach all three goals with it (0.96-0.99 over the last 50k of 600k), 1 of 4 without
-    # (benchmarks/results/point3way_cpu_small_session27).
-    graph_reach_terminal: float = 0.0
+    # 1 (ours, session 17; the default since session 28): the graph critic's TD target ends at a
+    # transition that reaches its goal (y = 0 where the reward is 0), so TemporalDist counts the
+    # steps to the first reach, as Eq. 3's derivation (Appendix A.3) assumes; 0 (the paper's
+    # reward as SPEC gives it, no termination): y = r + gamma Q' everywhere, so Q(o, g) also
+    # counts the steps the policy spends outside the radius after reaching g. Why: HER's future
+    # goals are always >= 1 step ahead, so the pair (o, g = o) that every reach bootstraps from
+    # is never a training input, and at 0 the critic has a floor: pairs 1 step apart in its own
+    # buffer read 10-16 steps in the CPU spiral and 12-19 in Point3WayMaze, above their cutoffs
+    # (7, 10), so most edges come from the nearest-neighbour clause and the graphs fall apart
+    # (26-54 components); at 1 the critics read 1.3-2.2 steps per unit of the maze's free-space
+    # geodesic (the point needs >= 1) and the graphs are whole (benchmarks/inspect_run.py's
+    # geodesic check; benchmarks/results/critic_geodesic_point3way_cpu_session28). Learning,
+    # CPU small nets, paired seeds: PointNMaze 4 of 4 reach 0.9 against 3 of 4 at 0, at about
+    # the same env steps (pointn_cpu_grt_sweep_session28); PointSpiralMaze 4 of 4 by 210k
+    # against 1 of 4 (pointspiral_cpu_small_grt_sweep_session28 and session 17's pair);
+    # Point3WayMaze 4 of 4 reach all three goals (0.96-0.99) against 1 of 4
+    # (point3way_cpu_small_session27). On an H200 (spiral preset, 2 seeds an arm, session 17)
+    # both reached 0.9. Not measured on the ant mazes (no ant run has learnt with either).
+    graph_reach_terminal: float = 1.0
     # 1 (ours, session 24): the same for the agent's critic: its TD target is 0 at a transition
     # that reaches its (HER-relabelled) goal, as a goal-reaching task that ends on success has
     # it (OUTPACE's SAC, the CQM authors' earlier code, ends episodes on success with a

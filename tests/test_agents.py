@@ -92,7 +92,8 @@ def test_td3_losses_match_hand_computation():
     reward = jnp.concatenate([jnp.full(4, 5.0), jnp.full(4, -50.0), -jnp.ones(8)])
     batch = hand_batch(jax.random.PRNGKey(1), reward)
     graph_batch = hand_batch(jax.random.PRNGKey(2))
-    hp = hparams("td3", policy_noise=0.0)  # deterministic targets
+    # deterministic targets; the graph critic first with the paper's target (no termination)
+    hp = hparams("td3", policy_noise=0.0, graph_reach_terminal=0.0)
     new, m = update(state, batch, graph_batch, jax.random.PRNGKey(3), hp)
 
     o, a, o2, g, r = (np.asarray(x) for x in (batch.obs, batch.action, batch.next_obs,

@@ -292,20 +292,15 @@ def free_space_geodesic(spec: MazeSpec, a, b, radius: float = 0.4, chunk: int = 
     b = np.atleast_2d(np.asarray(b, np.float64))
     if a.shape != b.shape or a.shape[-1] != 2:
         raise ValueError(f"a, b: expected two (n, 2) arrays of x-y, got {a.shape} and {b.shape}")
-    cells = spec.wall_cells(border=True)
-    e = spec.scale / 2 + radius
-    ctr = np.array([spec.cell_center(i, j) for i, j in cells], np.float64).reshape(-1, 2)
-    lo, hi = ctr - e, ctr + e
+    boxes = wall_boxes(spec).astype(np.float64)
+    lo, hi = boxes[:, :2] - boxes[:, 2:] - radius, boxes[:, :2] + boxes[:, 2:] + radius
     eps = 1e-7 * max(1.0, spec.scale)
     corners = np.concatenate([np.stack([lo[:, 0], lo[:, 1]], 1), np.stack([lo[:, 0], hi[:, 1]], 1),
                               np.stack([hi[:, 0], lo[:, 1]], 1), np.stack([hi[:, 0], hi[:, 1]], 1)])
     inside = np.any(np.all((corners[:, None] > lo[None] + eps) & (corners[:, None] < hi[None] - eps),
                            axis=-1), axis=1)
-    row, col = spec.cell_of(corners[:, 0], corners[:, 1])
-    rows, cols = spec.shape
-    on_grid = (row >= 0) & (row < rows) & (col >= 0) & (col < cols)
-    free_cell = on_grid & spec.free[np.clip(row, 0, rows - 1), np.clip(col, 0, cols - 1)]
-    verts = np.unique(corners[~inside & free_cell], axis=0)
+    # the bends lie in free cells; a grown corner in a wall cell is inside that cell's box
+    verts = np.unique(corners[~inside & ~spec.is_wall_at(corners[:, 0], corners[:, 1])], axis=0)
     lo_s, hi_s = lo + eps, hi - eps  # open boxes: a path may run along a face or touch a corner
 
     def clear(p, q):

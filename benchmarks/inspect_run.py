@@ -191,12 +191,13 @@ def recut_member(trainer, m, hp, key, cutoffs):
     start, goal, dist = state_endpoints(trainer, m, key)
     gstart = trainer.graph_start(m, hp, start)
     pairwise = lambda a, b: trainer.agent.pairwise_temporal_distance(m.agent, a, b)
+    hop = hp["graph_hop_cost"]
 
     def one(cut):
         gc = graph_lib.build_graph(g.nodes, g.node_mask, pairwise, trainer.max_nodes, cut,
-                                   cand_codes=g.node_code)
-        d = graph_lib.geodesic_from_start(gc, gstart, dist, 1.0)
-        plan = graph_lib.plan_path(gc, gstart, goal, dist, trainer.cfg.max_waypoints, 1.0)
+                                   cand_codes=g.node_code, hop_cost=hop)
+        d = graph_lib.geodesic_from_start(gc, gstart, dist, 1.0, hop)
+        plan = graph_lib.plan_path(gc, gstart, goal, dist, trainer.cfg.max_waypoints, 1.0, hop)
         return {"reach": jnp.sum(jnp.isfinite(d) & gc.node_mask), "node_mask": gc.node_mask,
                 "plan_reachable": plan.reachable, "plan_length": plan.geodesic_length,
                 "edge_dist": gc.edge_dist, "geodesic": gc.geodesic}
@@ -242,7 +243,8 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
         probe_d_q = dist(start_q[None], probes_q)
     # the graph's start as the trainer takes it (state envs: psi(phi(o_0)) with start_landmark)
     gstart = start if trainer.image else trainer.graph_start(m, hp, start)
-    d_start = graph_lib.geodesic_from_start(graph, gstart, dist, hp["use_graph"])
+    d_start = graph_lib.geodesic_from_start(graph, gstart, dist, hp["use_graph"],
+                                            hp["graph_hop_cost"])
     # Eq. 5's counts as the trainer takes them (recent_counts on: the VQ buffer's codes)
     eta = curr_lib.node_uncertainty(trainer._visit_counts(m, jax.random.fold_in(key, 2), hp),
                                     g.node_code, hp["eta_eps"])
@@ -250,7 +252,8 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
         k, node_states, g.node_mask, d_start, eta, cfg.top_k, hp["reachable_only"])[1])
     idx = pick(jax.random.split(jax.random.fold_in(key, 1), n_picks))
     share = jnp.zeros(g.node_mask.shape[0]).at[jnp.maximum(idx, 0)].add(1.0) / n_picks
-    plan = graph_lib.plan_path(graph, gstart, goal, dist, cfg.max_waypoints, hp["planning"])
+    plan = graph_lib.plan_path(graph, gstart, goal, dist, cfg.max_waypoints, hp["planning"],
+                               hp["graph_hop_cost"])
     buf = m.buffer
     pair_d, moving_d, moving, pair_all, pair_xy = [], [], [], [], []
     for k in pair_ks(buf.obs.shape[1]):

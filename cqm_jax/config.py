@@ -27,7 +27,7 @@ TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "
           "kde_bandwidth", "reachable_only", "early_resample", "vq_data_init", "start_landmark",
           "recent_counts", "waypoint_radius", "curriculum", "use_graph", "planning",
           "goal_convergence", "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal",
-          "agent_reach_terminal", "alpha_per_goal")
+          "agent_reach_terminal", "alpha_per_goal", "graph_hop_cost")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
@@ -232,6 +232,15 @@ class Config:
     # stayed < 0.3, success 0.34 / 0.52 against 0.54 / 0.88
     # (benchmarks/results/point3way_cpu_small_session26).
     alpha_per_goal: float = 0.0
+    # added to every edge of the landmark graph when geodesics and routes are summed (Eq. 4, the
+    # curriculum's distances from the start, the plans; ours, session 29). TemporalDist reads a
+    # goal first reached on step n as n - 1 (rewards are r(o_{t+1}, g); see
+    # agents.temporal_distance), so a route of k hops undercounts its steps by k, and with
+    # graph_reach_terminal 1 (short edges of 0-1 steps) Floyd-Warshall prefers many short hops:
+    # plans hit the waypoint cap. 1 sums step counts (the paper's derivation counts n); 0 (the
+    # default until measured): Eq. 4 as written on our distances. The edge rule (cutoff, 1.2 x
+    # the row minimum) and the waypoint budgets (distance + 1) are the same either way.
+    graph_hop_cost: float = 0.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")
     use_graph: float = 1.0  # 0: direct TemporalDist instead of geodesic ("without graph")
@@ -443,6 +452,8 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     for f in ("expl_noise", "policy_noise", "noise_clip", "action_l2", "goal_noise", "kappa", "eta_eps"):
         need(getattr(cfg, f) >= 0, f, "must be >= 0")
     need(cfg.cutoff > 0, "cutoff", "must be positive")
+    need(math.isfinite(cfg.graph_hop_cost) and cfg.graph_hop_cost >= 0, "graph_hop_cost",
+         "must be finite and >= 0 (1: a graph route costs its step count)")
     need(cfg.waypoint_radius > 0, "waypoint_radius", "must be positive")
     need(cfg.max_nodes <= 300 or cfg.landmarks == "replay", "max_nodes",
          "is capped at 300 (paper), raise it only with landmarks=replay")

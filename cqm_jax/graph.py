@@ -141,7 +141,8 @@ def empty_graph(max_nodes: int, obs_shape: int | tuple[int, ...], dtype=jnp.floa
 def build_graph(candidates: jax.Array, cand_mask: jax.Array, pairwise_dist_fn: Callable,
                 max_nodes: int = 300, cutoff: float | jax.Array = 10.0,
                 cand_codes: jax.Array | None = None,
-                min_separation: float | jax.Array = 0.0) -> GraphState:
+                min_separation: float | jax.Array = 0.0,
+                hop_cost: float | jax.Array = 0.0) -> GraphState:
     """Rebuild the landmark graph (Alg. 1 line 21; Sec. 4.2).
 
     1. Farthest-point sparsification (Alg. 2) of the masked candidates to <= ``max_nodes``;
@@ -151,8 +152,10 @@ def build_graph(candidates: jax.Array, cand_mask: jax.Array, pairwise_dist_fn: C
        one removes the others.
     2. Pairwise d(i -> j) among the nodes; edge i -> j (i != j, both valid) when
        ``d < cutoff`` or ``d < 1.2 * min_{k != i} d(i -> k)``.
-    3. Floyd-Warshall geodesics (Eq. 4) and next hops.
-    ``cutoff`` may be traced (sweeps); ``max_nodes`` is static.
+    3. Floyd-Warshall geodesics (Eq. 4) and next hops over the edge lengths ``d + hop_cost``
+       (``hop_cost`` 0: Eq. 4's sum of distances; 1: the sum of step counts when ``d`` reads
+       one step short, as the agent's TemporalDist does). ``edge_dist`` keeps ``d``.
+    ``cutoff`` and ``hop_cost`` may be traced (sweeps); ``max_nodes`` is static.
     """
     if candidates.ndim < 2:
         raise ValueError(f"candidates must be (M, *obs_shape), got shape {candidates.shape}")
@@ -181,7 +184,7 @@ def build_graph(candidates: jax.Array, cand_mask: jax.Array, pairwise_dist_fn: C
     row_min = jnp.min(d, axis=1)
     edge = valid & ((d < cutoff) | (d < EDGE_RATIO * row_min[:, None]))
     edge_dist = jnp.where(edge, d, jnp.inf)
-    geodesic, next_hop = floyd_warshall(edge_dist)
+    geodesic, next_hop = floyd_warshall(edge_dist + jnp.asarray(hop_cost, jnp.float32))
     return GraphState(nodes=nodes, node_mask=node_mask, node_code=node_code, edge_dist=edge_dist,
                       row_min=row_min, geodesic=geodesic, next_hop=next_hop, cutoff=cutoff)
 
@@ -202,21 +205,26 @@ def switch_on(flag) -> jax.Array:
 
 
 def geodesic_from_start(graph: GraphState, start_obs: jax.Array, dist_fn: Callable,
-                        use_graph: bool | float | jax.Array = True) -> jax.Array:
+                        use_graph: bool | float | jax.Array = True,
+                        hop_cost: float | jax.Array = 0.0) -> jax.Array:
     """TemporalDist^G(phi(o_0) -> l_j) (Eq. 4) for every node j: (N,), inf if unreachable.
 
     The start joins the graph with edges start -> i by the same rule as ``build_graph`` (the
     nearest node is always linked). ``use_graph`` off (False or 0; a traced 0/1 is fine, both
     results are computed and one kept) is the "without graph" ablation (Fig. 9): the direct
-    TemporalDist(o_0 -> l_j) instead (inf only on empty slots).
+    TemporalDist(o_0 -> l_j) instead (inf only on empty slots). ``hop_cost``: as
+    ``build_graph``'s (pass the graph's own), added to every edge, the start's and the direct
+    distance included.
     """
+    hop = jnp.asarray(hop_cost, jnp.float32)
     ds, ds_edge, _ = _start_edges(graph, start_obs, dist_fn)
-    geodesic = jnp.min(ds_edge[:, None] + graph.geodesic, axis=0)
-    return jnp.where(switch_on(use_graph), geodesic, ds)
+    geodesic = jnp.min(ds_edge[:, None] + hop + graph.geodesic, axis=0)
+    return jnp.where(switch_on(use_graph), geodesic, ds + hop)
 
 
 def plan_path(graph: GraphState, start_obs: jax.Array, goal_obs: jax.Array, dist_fn: Callable,
-              max_waypoints: int, planning: bool | float | jax.Array = True) -> Plan:
+              max_waypoints: int, planning: bool | float | jax.Array = True,
+              hop_cost: float | jax.Array = 0.0) -> Plan:
     """Waypoints (phi(o_0), w_1..w_n, g) by shortest path through the graph (Sec. 4.3, Alg. 1).
 
     The start and goal join the graph: edges start -> i and start -> goal by the build rule
@@ -230,6 +238,8 @@ def plan_path(graph: GraphState, start_obs: jax.Array, goal_obs: jax.Array, dist
     the goal (``reachable`` False). Nothing reachable: the plan is the goal alone.
     ``planning`` off (False or 0; a traced 0/1 is fine) is the "without planning" ablation:
     the plan is the goal alone (same ``reachable`` and ``geodesic_length``).
+    ``hop_cost`` (as ``build_graph``'s; pass the graph's own) is added to every edge's length
+    when routes are compared and in ``geodesic_length``; ``budgets`` stay the distances ``d``.
     """
     w = max_waypoints
     if w < 1:
@@ -242,12 +252,13 @@ def plan_path(graph: GraphState, start_obs: jax.Array, goal_obs: jax.Array, dist
     _, ds_edge, smin = _start_edges(graph, start_obs, dist_fn, extra=dsg)
     g_edge = graph.node_mask & ((dg < graph.cutoff) | (dg < EDGE_RATIO * graph.row_min))
     dg_edge = jnp.where(g_edge, dg, jnp.inf)
-    direct = jnp.where((dsg < graph.cutoff) | (dsg < EDGE_RATIO * smin), dsg, jnp.inf)
+    hop = jnp.asarray(hop_cost, jnp.float32)
+    direct = jnp.where((dsg < graph.cutoff) | (dsg < EDGE_RATIO * smin), dsg, jnp.inf) + hop
 
-    via_start = ds_edge[:, None] + graph.geodesic  # (i, j): start -> i ~> j
+    via_start = ds_edge[:, None] + hop + graph.geodesic  # (i, j): start -> i ~> j
     reach_cost = jnp.min(via_start, axis=0)  # (N,) geodesic start ~> j
     first_hop = jnp.argmin(via_start, axis=0).astype(jnp.int32)
-    via_cost = reach_cost + dg_edge
+    via_cost = reach_cost + dg_edge + hop
     j_via = jnp.argmin(via_cost).astype(jnp.int32)
     reachable = jnp.isfinite(jnp.minimum(direct, via_cost[j_via]))
     use_direct = direct <= via_cost[j_via]
@@ -258,7 +269,7 @@ def plan_path(graph: GraphState, start_obs: jax.Array, goal_obs: jax.Array, dist
     j_end = jnp.where(reachable, j_via, j_fb)
     through = jnp.where(reachable, ~use_direct, any_node) & switch_on(planning)
     length = jnp.where(reachable, jnp.minimum(direct, via_cost[j_via]),
-                       jnp.where(any_node, reach_cost[j_fb] + dg[j_fb], dsg))
+                       jnp.where(any_node, reach_cost[j_fb] + dg[j_fb] + hop, dsg + hop))
 
     def hop(carry, _):
         node, done = carry

@@ -77,6 +77,7 @@ FIELD_HELP = {
     "graph_every": "M: iterations between alpha refits / graph rebuilds",
     "top_k": "curriculum: top-k landmarks by geodesic distance (ours: 20)",
     "waypoint_radius": "x-y distance at which a waypoint counts as reached (SPEC 0.5)",
+    "graph_hop_cost": "added to each graph edge in geodesics and routes: 1 sums step counts (TemporalDist reads n - 1 for n steps); 0: Eq. 4 on the distances (ours, session 29)",
     "cutoff": "edge cutoff in temporal-distance steps", "goal_noise": "x-y noise on curriculum goals",
     "eta_eps": "uncertainty eps in 1/(mu + eps)", "beta": "alpha offset beta (Eq. 6)",
     "kappa": "alpha slope kappa (Eq. 6)", "kde_bandwidth": "KDE bandwidth (z-normalised)",

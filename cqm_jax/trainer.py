@@ -284,7 +284,8 @@ class Trainer:
         dist_fn = self._dist_fn(m.agent)
         g = m.graph
         d_start = jax.vmap(lambda o: graph_lib.geodesic_from_start(g, o, dist_fn,
-                                                                   hp["use_graph"]))(
+                                                                   hp["use_graph"],
+                                                                   hp["graph_hop_cost"]))(
             self.graph_start(m, hp, obs0))
         eta = curr_lib.node_uncertainty(self._visit_counts(m, key, hp), g.node_code, hp["eta_eps"])
         pick = lambda k, d: curr_lib.sample_curriculum_goal(k, g.nodes, g.node_mask, d, eta, cfg.top_k,
@@ -301,7 +302,7 @@ class Trainer:
         cfg = self.cfg
         dist_fn = self._dist_fn(m.agent)
         return jax.vmap(lambda o, g: graph_lib.plan_path(
-            m.graph, o, g, dist_fn, cfg.max_waypoints, hp["planning"]))(
+            m.graph, o, g, dist_fn, cfg.max_waypoints, hp["planning"], hp["graph_hop_cost"]))(
             self.graph_start(m, hp, obs0), goals)
 
     def _reset(self, key, n: int | None = None):
@@ -368,7 +369,8 @@ class Trainer:
         ge, dist = self._embedded(m)
         e0 = self.agent.embed(m.agent, state0.obs)
         d_start = jax.vmap(lambda e: graph_lib.geodesic_from_start(ge, e, dist,
-                                                                   hp["use_graph"]))(e0)
+                                                                   hp["use_graph"],
+                                                                   hp["graph_hop_cost"]))(e0)
         g = m.graph
         eta = curr_lib.node_uncertainty(self._visit_counts(m, key, hp), g.node_code, hp["eta_eps"])
         node_states = self._node_states(m)
@@ -388,7 +390,8 @@ class Trainer:
         ge, dist = self._embedded(m)
         e0, eg = self.agent.embed(m.agent, obs0), self.agent.embed(m.agent, goal_img)
         plan = jax.vmap(lambda o, g: graph_lib.plan_path(ge, o, g, dist, cfg.max_waypoints,
-                                                         hp["planning"]))(e0, eg)
+                                                         hp["planning"],
+                                                         hp["graph_hop_cost"]))(e0, eg)
         is_node = plan.node_idx >= 0
         safe = jnp.maximum(plan.node_idx, 0)
         imgs = jnp.where(is_node[..., None, None, None], m.graph.nodes[safe], goal_img[:, None])
@@ -455,7 +458,8 @@ class Trainer:
         emb = self.agent.embed(m.agent, lm.image)
         pairwise = lambda a, b: self.agent.distance_from_embeddings(m.agent, a[:, None], b[None])
         g = graph_lib.build_graph(emb, lm.filled, pairwise, self.max_nodes, hp["cutoff"],
-                                  cand_codes=jnp.arange(cfg.num_codes, dtype=jnp.int32))
+                                  cand_codes=jnp.arange(cfg.num_codes, dtype=jnp.int32),
+                                  hop_cost=hp["graph_hop_cost"])
         safe = jnp.maximum(g.node_code, 0)
         g = g.replace(nodes=jnp.where(g.node_mask[:, None, None, None], lm.image[safe], 0)
                       .astype(jnp.uint8))
@@ -559,7 +563,7 @@ class Trainer:
             valid = jnp.ones(cands.shape[0], bool)
         pairwise = lambda a, b: self.agent.pairwise_temporal_distance(m.agent, a, b)
         g = graph_lib.build_graph(cands, valid, pairwise, self.max_nodes, hp["cutoff"],
-                                  cand_codes=codes)
+                                  cand_codes=codes, hop_cost=hp["graph_hop_cost"])
         return m.replace(vq=vq, graph=g, alpha=jnp.asarray(alpha, jnp.float32), kl=kl,
                          curriculum=curr_lib.reset_counts(m.curriculum))
 

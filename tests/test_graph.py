@@ -263,6 +263,53 @@ def test_cutoff_is_traced_and_vmaps_over_a_sweep():
     assert n_edges == [8, 14, 18, 20]  # |x_i - x_j| in {2, 4, 6, 8}: 8, 6, 4, 2 ordered pairs
 
 
+def short_by_one(a, b):
+    """A critic that reads a step short (TemporalDist's n - 1) of 0.9 (|dx| - 1) + 1 steps."""
+    return jnp.maximum(0.9 * (jnp.abs(a[..., 0] - b[..., 0]) - 1.0), 0.0)
+
+
+def test_hop_cost_counts_steps_so_routes_stop_chaining_free_hops():
+    """Nodes 1.5 apart at x = 0..6, every pair linked (cutoff 10), a distance that reads a hop
+    as 0.45 and its steps as 1.45: at hop cost 0 the route through all five nodes (6 x 0.45)
+    beats the direct edge (7.2), at hop cost 1 every extra hop costs 0.1 more steps and the
+    direct edge wins. Traced, one trace for both values."""
+    cands = np.zeros((6, 3), np.float32)
+    cands[:5, 0] = 1.5 * np.arange(5)
+    mask = jnp.asarray(np.arange(6) < 5)
+    start, goal = jnp.array([-1.5, 0, 0]), jnp.array([7.5, 0, 0])
+    pair = lambda a, b: short_by_one(a[:, None], b[None])
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def run(hop):
+        g = G.build_graph(jnp.asarray(cands), mask, pair, 6, 10.0, hop_cost=hop)
+        return (g, G.geodesic_from_start(g, start, short_by_one, 1.0, hop),
+                G.geodesic_from_start(g, start, short_by_one, 0.0, hop),
+                G.plan_path(g, start, goal, short_by_one, 8, 1.0, hop))
+
+    g0, geo0, direct0, p0 = run(jnp.float32(0.0))
+    g1, geo1, direct1, p1 = run(jnp.float32(1.0))
+    nm = np.asarray(g0.node_mask)
+    x = np.asarray(g0.nodes)[nm, 0]
+    d = np.maximum(0.9 * (np.abs(x[:, None] - x[None]) - 1.0), 0.0)
+    np.fill_diagonal(d, np.inf)
+    np.testing.assert_array_equal(np.asarray(g1.edge_dist), np.asarray(g0.edge_dist))  # d kept
+    for g, hop in ((g0, 0.0), (g1, 1.0)):  # scipy on d + hop (0 would mean "no edge" there)
+        ref = shortest_path(np.where(np.isfinite(d), d + hop + 1e-9, 0.0), directed=True)
+        np.testing.assert_allclose(np.asarray(g.geodesic)[np.ix_(nm, nm)], ref, atol=1e-6)
+    to_x = lambda v: np.asarray(v)[nm][np.argsort(x)]
+    k = np.arange(1, 6)  # nodes from the start: |dx| = 1.5 k
+    np.testing.assert_allclose(to_x(geo0), 0.45 * k, rtol=1e-5)  # the chain of 0.45 hops
+    np.testing.assert_allclose(to_x(geo1), 0.9 * 1.5 * k + 0.1, rtol=1e-5)  # direct, in steps
+    np.testing.assert_allclose(to_x(direct1), to_x(direct0) + 1.0, rtol=1e-5)
+    assert int(p0.count) == 6  # all five nodes then the goal
+    np.testing.assert_allclose(np.asarray(p0.waypoints)[:5, 0], 1.5 * np.arange(5))
+    np.testing.assert_allclose(float(p0.geodesic_length), 6 * 0.45, rtol=1e-5)
+    assert int(p1.count) == 1 and bool(p1.reachable)  # the goal alone
+    np.testing.assert_allclose(float(p1.geodesic_length), 0.9 * 8 + 1.0, rtol=1e-5)
+    np.testing.assert_allclose(float(p1.budgets[0]), 0.9 * 8, rtol=1e-5)  # d, not d + 1
+
+
 def test_image_shaped_landmarks_keep_shape_and_dtype():
     def img_dist(a, b):  # brightness of pixel (0, 0) as a 1-d position
         return jnp.abs(a[..., 0, 0, 0].astype(jnp.float32) - b[..., 0, 0, 0].astype(jnp.float32))

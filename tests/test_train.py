@@ -14,6 +14,7 @@ built or compiled.
 
 import collections
 import dataclasses
+import inspect
 import json
 import math
 import os
@@ -23,6 +24,7 @@ import chex
 import jax
 import numpy as np
 import pytest
+from scipy.sparse.csgraph import shortest_path
 
 import envs_mjx
 from cqm_jax import checkpoint as ckpt
@@ -622,6 +624,57 @@ def test_plans_and_eq5_start_from_the_start_landmark(trainer, run_a, restore):
     assert differ > 0  # the geodesics from o_0 pick other landmarks for some draws
 
 
+def test_graph_hop_cost_reaches_the_rebuild_the_plans_and_eq5(trainer, run_a, restore,
+                                                                monkeypatch):
+    """``graph_hop_cost`` (traced) is what the rebuild's Floyd-Warshall, the plans and Eq. 5's
+    geodesics from the start add to each edge: the rebuilt graph's geodesics are shortest paths
+    over ``edge_dist + hop`` (the edges themselves do not move), and an untruncated plan's
+    length is its budgets' sum plus hop per entry."""
+    from cqm_jax import graph as graph_lib
+    from cqm_jax.trainer import hparams_from_config
+
+    state, _ = restore(run_a[0])
+    m = jax.tree.map(lambda x: x[0], state.members)
+    s0 = jax.jit(trainer._reset)(jax.random.key(7))
+    seen = {}
+    for name in ("build_graph", "geodesic_from_start", "plan_path"):
+        def spy(*a, _f=getattr(graph_lib, name), _n=name, **kw):
+            bound = inspect.signature(_f).bind(*a, **kw)
+            seen.setdefault(_n, []).append(bound.arguments.get("hop_cost", 0.0))
+            return _f(*a, **kw)
+        monkeypatch.setattr(graph_lib, name, spy)
+    rebuild, plan = jax.jit(trainer._rebuild), jax.jit(trainer._plan)
+    out = {}
+    for hop in (0.0, 1.0):
+        hp = hparams_from_config(trainer.cfg.replace(graph_hop_cost=hop))
+        g = rebuild(m, jax.random.key(3), hp).graph
+        out[hop] = g, plan(m.replace(graph=g), hp, s0.obs, s0.goal)
+    (g0, p0), (g1, p1) = out[0.0], out[1.0]
+    np.testing.assert_array_equal(np.asarray(g1.edge_dist), np.asarray(g0.edge_dist))
+    nm = np.asarray(g1.node_mask)
+    ed = np.asarray(g1.edge_dist)[np.ix_(nm, nm)]
+    ref = shortest_path(np.where(np.isfinite(ed), ed + 1.0, 0.0), directed=True)
+    np.testing.assert_allclose(np.asarray(g1.geodesic)[np.ix_(nm, nm)], ref, rtol=1e-4, atol=1e-4)
+    assert not np.allclose(np.asarray(g0.geodesic)[np.ix_(nm, nm)], ref)  # and it matters
+    w = trainer.cfg.max_waypoints
+    for hop, p in ((0.0, p0), (1.0, p1)):
+        count, budgets = np.asarray(p.count), np.asarray(p.budgets)
+        whole = count < w
+        assert whole.any()
+        used = np.arange(w)[None] < count[:, None]
+        np.testing.assert_allclose(np.asarray(p.geodesic_length)[whole],
+                                   ((budgets * used).sum(1) + hop * count)[whole],
+                                   rtol=1e-4, atol=1e-4)
+    # Eq. 5 (traced through jit above; here eagerly, so the spies see the values)
+    hp = hparams_from_config(trainer.cfg.replace(graph_hop_cost=0.75))
+    seen.clear()
+    trainer._choose_goals(m, jax.random.key(1), hp, s0.obs, s0.goal, jax.numpy.bool_(False))
+    trainer._plan(m, hp, s0.obs, s0.goal)
+    trainer._rebuild(m, jax.random.key(3), hp)
+    assert sorted(seen) == ["build_graph", "geodesic_from_start", "plan_path"]
+    assert all(float(h) == 0.75 for hs in seen.values() for h in hs)
+
+
 def test_waypoint_test_uses_waypoint_radius_not_success_radius():
     """SPEC step 3: waypoints count as reached within 0.5 in x-y, also in the ant mazes whose
     success radius is 1.0 (until session 5 the trainer used the env's success test)."""
@@ -786,6 +839,8 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(matmul_precision="fp8"), "matmul_precision", "fp8"),
     (dict(activation_dtype="float16"), "activation_dtype", "float16"),
     (dict(waypoint_radius=0.0), "waypoint_radius", "0.0"),
+    (dict(graph_hop_cost=-1.0), "graph_hop_cost", "-1.0"),
+    (dict(graph_hop_cost=float("inf")), "graph_hop_cost", "inf"),
     (dict(matmul_precision="tf32"), "matmul_precision", "tf32"),  # the tests run on a CPU
 ]
 

@@ -209,9 +209,9 @@ class Config:
     # geodesic (the point needs >= 1) and the graphs are whole (benchmarks/inspect_run.py's
     # geodesic check; benchmarks/results/critic_geodesic_point3way_cpu_session28). Learning,
     # CPU small nets, paired seeds: PointNMaze 4 of 4 reach 0.9 against 3 of 4 at 0, at about
-    # the same env steps (pointn_cpu_grt_sweep_session28); PointSpiralMaze 4 of 4 by 210k
-    # against 1 of 4 (pointspiral_cpu_small_grt_sweep_session28 and session 17's pair; a third
-    # root seed, stopped at 160k, had learnt in neither arm);
+    # the same env steps (pointn_cpu_grt_sweep_session28); PointSpiralMaze 6 of 6 by 210k
+    # against 2 of 6 (three root seeds: pointspiral_cpu_small_grt_sweep_session28 with its
+    # root3/, and session 16-17's pair);
     # Point3WayMaze 4 of 4 reach all three goals (0.96-0.99) against 1 of 4
     # (point3way_cpu_small_session27). On an H200 (spiral preset, 2 seeds an arm, session 17)
     # both reached 0.9. Not measured on the ant mazes (no ant run has learnt with either).

@@ -238,8 +238,11 @@ class Config:
     # agents.temporal_distance), so a route of k hops undercounts its steps by k, and with
     # graph_reach_terminal 1 (short edges of 0-1 steps) Floyd-Warshall prefers many short hops:
     # plans hit the waypoint cap. 1 sums step counts (the paper's derivation counts n); 0 (the
-    # default until measured): Eq. 4 as written on our distances. The edge rule (cutoff, 1.2 x
-    # the row minimum) and the waypoint budgets (distance + 1) are the same either way.
+    # default): Eq. 4 as written on our distances. The edge rule (cutoff, 1.2 x the row minimum)
+    # and the waypoint budgets (distance + 1) are the same either way. Measured (CPU, paired
+    # seeds): at 1 plans of 3-11 waypoints instead of the cap 12, learning mixed: PointNMaze 3
+    # of 4 seeds reach 0.9 sooner, 1 later (pointn_cpu_hop_sweep_session29); PointSpiralMaze
+    # 112k / 176k against 114k / 100k (pointspiral_cpu_small_hop_sweep_session29).
     graph_hop_cost: float = 0.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")

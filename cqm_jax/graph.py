@@ -271,14 +271,14 @@ def plan_path(graph: GraphState, start_obs: jax.Array, goal_obs: jax.Array, dist
     length = jnp.where(reachable, jnp.minimum(direct, via_cost[j_via]),
                        jnp.where(any_node, reach_cost[j_fb] + dg[j_fb] + hop, dsg + hop))
 
-    def hop(carry, _):
+    def walk(carry, _):
         node, done = carry
         emit = ~done
         nxt = jnp.where(node == j_end, node, graph.next_hop[node, j_end])
         return (nxt, done | (node == j_end)), (node, emit)
 
     i0 = first_hop[j_end]
-    _, (path, path_ok) = jax.lax.scan(hop, (i0, ~through), None, length=w - 1)
+    _, (path, path_ok) = jax.lax.scan(walk, (i0, ~through), None, length=w - 1)
     n_path = jnp.sum(path_ok).astype(jnp.int32)
     pad_path = jnp.concatenate([path, jnp.zeros((1,), jnp.int32)])  # (W,)
     prev = jnp.concatenate([jnp.zeros((1,), jnp.int32), path])  # (W,) node before each entry

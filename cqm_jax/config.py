@@ -242,7 +242,8 @@ class Config:
     # and the waypoint budgets (distance + 1) are the same either way. Measured (CPU, paired
     # seeds): at 1 plans of 3-11 waypoints instead of the cap 12, learning mixed: PointNMaze 3
     # of 4 seeds reach 0.9 sooner, 1 later (pointn_cpu_hop_sweep_session29); PointSpiralMaze
-    # 112k / 176k against 114k / 100k (pointspiral_cpu_small_hop_sweep_session29).
+    # 112k / 176k against 114k / 100k, never / 116k against 110k / 192k
+    # (pointspiral_cpu_small_hop_sweep_session29 and its root3/).
     graph_hop_cost: float = 0.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")

@@ -243,7 +243,9 @@ class Config:
     # seeds): at 1 plans of 3-11 waypoints instead of the cap 12, learning mixed: PointNMaze 3
     # of 4 seeds reach 0.9 sooner, 1 later (pointn_cpu_hop_sweep_session29); PointSpiralMaze
     # 112k / 176k against 114k / 100k, never / 116k against 110k / 192k
-    # (pointspiral_cpu_small_hop_sweep_session29 and its root3/).
+    # (pointspiral_cpu_small_hop_sweep_session29 and its root3/); Point3WayMaze 323k / 214k
+    # against 312k / 251k, 322k / 202k against 318k / 144k, all ending at 0.95-0.98
+    # (point3way_cpu_small_hop_session30). 6 of 12 paired seeds sooner, 6 later.
     graph_hop_cost: float = 0.0
     # --- ablations (paper Fig. 9): traced 0/1 switches (SWITCHES), so they vmap like a sweep
     curriculum: float = 1.0  # 0: final goal only ("without curriculum")

@@ -240,8 +240,9 @@ class Config:
     # plans hit the waypoint cap. 1 sums step counts (the paper's derivation counts n); 0 (the
     # default): Eq. 4 as written on our distances. The edge rule (cutoff, 1.2 x the row minimum)
     # and the waypoint budgets (distance + 1) are the same either way. Measured (CPU, paired
-    # seeds): at 1 plans of 3-11 waypoints instead of the cap 12, learning mixed: PointNMaze 3
-    # of 4 seeds reach 0.9 sooner, 1 later (pointn_cpu_hop_sweep_session29); PointSpiralMaze
+    # seeds): at 1 plans of 3-11 waypoints instead of the cap 12 (Point3WayMaze's long routes:
+    # 6-12 against 12), learning mixed: PointNMaze 3 of 4 seeds reach 0.9 sooner, 1 later
+    # (pointn_cpu_hop_sweep_session29); PointSpiralMaze
     # 112k / 176k against 114k / 100k, never / 116k against 110k / 192k
     # (pointspiral_cpu_small_hop_sweep_session29 and its root3/); Point3WayMaze 323k / 214k
     # against 312k / 251k, 322k / 202k against 318k / 144k, all ending at 0.95-0.98

@@ -15,7 +15,8 @@
 #       --batch-sizes 8 --steps 3 --variants "" --variant-batch 0 --cpu-procs -1 --profile 8 \
 #       --budget-s 300 --out $OUT/ant_throughput.json'
 #
-# Session 32 (2026-12-21) ran both lines above this way: the install line, the imports (mujoco
+# Session 32 (2026-12-21) ran both lines above by these steps (by hand, then an import check
+# through this script): the install line, the imports (mujoco
 # 4.0.1, brax 0.14.2, distrax 0.1.9 on jax 0.11.2), the trainer, inspect_run.py, plot_results.py
 # and the ant profile all ran. What it cannot check: CUDA, the GPU's memory, timings.
 set -euo pipefail

@@ -7,8 +7,9 @@
 #      from pyenv's 3.12 (or $DRYRUN_PYTHON);
 #   2. copies the committed tree (git archive HEAD) plus .whl_gpu/ and .snap/ to a scratch folder,
 #      as the device tool copies the working tree with carry [".whl_gpu", ".snap"];
-#   3. runs the device calls' own install line (the wheels into /tmp/site, the commit archive
-#      over the tree) and then COMMAND there, with $OUT set to an empty folder it prints.
+#   3. runs the device calls' own install line (the wheels into a site folder, /tmp/site on the
+#      device and the scratch folder's .site here, so no path outside it is removed; the commit
+#      archive over the tree) and then COMMAND there, with $OUT set to an empty folder it prints.
 #
 #   bash benchmarks/device_dryrun.sh 'bash benchmarks/reproduce.sh tiny 2 200 $OUT'
 #   bash benchmarks/device_dryrun.sh 'python3 benchmarks/ant_throughput.py --env AntUMaze \
@@ -39,11 +40,10 @@ cp -r "$here/.whl_gpu" "$here/.snap" "$work/"
 echo "dry run in $work, OUT=$out"
 cd "$work"
 export OUT=$out PATH="$venv/bin:$PATH"
-rm -rf /tmp/site
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
-  --target /tmp/site .whl_gpu/*.whl
+  --target "$work/.site" .whl_gpu/*.whl
 tar -xf .snap/commit.tar
-export PYTHONPATH=/tmp/site:$PWD:${PYTHONPATH:-} PYTHONUNBUFFERED=1
+export PYTHONPATH=$work/.site:$PWD:${PYTHONPATH:-} PYTHONUNBUFFERED=1
 rc=0; bash -c "$cmd" || rc=$?
 echo "device_dryrun.sh: rc=$rc; OUT ($out) holds $(find "$out" -type f | wc -l) file(s)" \
   "(the device tool returns at most 8)"

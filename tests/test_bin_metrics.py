@@ -53,3 +53,22 @@ def test_bad_input_names_the_field(tmp_path):
         bin_metrics.bin_table(labels, rows, 0, ["entropy"])
     with pytest.raises(ValueError, match="run_dir"):
         bin_metrics.load_rows(str(tmp_path / "missing"))
+
+
+def test_gzipped_metrics_read_as_the_plain_file(tmp_path):
+    """Committed results keep large runs as metrics.jsonl.gz: the same rows come back."""
+    import gzip
+    import shutil
+
+    (tmp_path / "plain").mkdir()
+    plain = _run(tmp_path / "plain")
+    labels, rows = bin_metrics.load_rows(plain)
+    packed = tmp_path / "packed"
+    packed.mkdir()
+    shutil.copy(os.path.join(plain, "config.json"), packed / "config.json")
+    with open(os.path.join(plain, "metrics.jsonl"), "rb") as src, \
+            gzip.open(packed / "metrics.jsonl.gz", "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    labels_gz, rows_gz = bin_metrics.load_rows(str(packed))
+    assert labels_gz == labels
+    assert json.dumps(rows_gz) == json.dumps(rows) and len(rows_gz) == 5

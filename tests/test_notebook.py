@@ -63,7 +63,8 @@ def test_results_notebook_redraws_saved_runs(tmp_path, monkeypatch):
     images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
               if "image/png" in o.get("data", {})]
     runs = sorted(d for d in os.listdir(results)
-                  if os.path.exists(os.path.join(results, d, "metrics.jsonl")))
+                  if any(os.path.exists(os.path.join(results, d, name))
+                         for name in ("metrics.jsonl", "metrics.jsonl.gz")))
     assert runs and images
     for run in runs:
         with open(os.path.join(results, run, "config.json")) as f:

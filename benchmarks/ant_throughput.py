@@ -39,6 +39,9 @@ VARIANTS = {  # name -> AntMazeEnv keyword overrides (on top of the env's defaul
     "cg": {"solver": "cg"},
     "newton_it2_ls4": {"iterations": 2, "ls_iterations": 4},
     "newton_it4_ls8": {"iterations": 4, "ls_iterations": 8},
+    "newton_it4_ls2": {"iterations": 4, "ls_iterations": 2},
+    "cg_it8": {"solver": "cg", "iterations": 8},
+    "contacts_8_ls2": {"max_contact_points": 8, "ls_iterations": 2},
     "contacts_8": {"max_contact_points": 8},
     "contacts_12": {"max_contact_points": 12},
     "contacts_24": {"max_contact_points": 24},
@@ -295,6 +298,7 @@ def main(argv=None):
                                   "full_mjx_data": state_bytes(env, True)}
 
     def save():
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
         with open(args.out, "w") as f:
             json.dump(res, f, indent=1)
 

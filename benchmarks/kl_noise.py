@@ -26,7 +26,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from benchmarks.results_io import metrics_path, read_metrics  # noqa: E402
+from benchmarks.results_io import load_run  # noqa: E402
 
 
 def main():
@@ -86,10 +86,7 @@ def main():
                           "alpha_max": float(np.max(a)), "alpha_share_ge_0.9": float(np.mean(a >= 0.9))})
 
     # the data's part: KL of consecutive refits in the run (the 10 rows up to this state)
-    rows_path = metrics_path(args.run_dir)
-    if rows_path is None:
-        raise ValueError(f"run_dir: {args.run_dir!r} has no metrics.jsonl")
-    rows = read_metrics(rows_path)
+    _, rows = load_run(args.run_dir)
     rows = [r for r in rows if r["env_steps"] <= int(state.env_steps)]
     recent = np.asarray([r["kl"] for r in rows[-10:]], np.float64)
     print(f"run {args.run_dir} at {int(state.env_steps)} env steps, {args.repeats} keys per size;"

@@ -7,11 +7,14 @@ the tiny trainer that ``test_train.py`` compiles (same config, same jitted funct
 """
 
 import os
+import sys
 
 import nbformat
 from nbclient import NotebookClient
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+import results_io  # noqa: E402
 NOTEBOOK = os.path.join(ROOT, "notebooks", "quickstart.ipynb")
 
 
@@ -63,8 +66,7 @@ def test_results_notebook_redraws_saved_runs(tmp_path, monkeypatch):
     images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
               if "image/png" in o.get("data", {})]
     runs = sorted(d for d in os.listdir(results)
-                  if any(os.path.exists(os.path.join(results, d, name))
-                         for name in ("metrics.jsonl", "metrics.jsonl.gz")))
+                  if results_io.metrics_path(os.path.join(results, d)) is not None)
     assert runs and images
     for run in runs:
         with open(os.path.join(results, run, "config.json")) as f:

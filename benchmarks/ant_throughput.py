@@ -43,7 +43,7 @@ VARIANTS = {  # name -> AntMazeEnv keyword overrides (on top of the env's defaul
     "cg_it8": {"solver": "cg", "iterations": 8},
     "contacts_8_ls2": {"max_contact_points": 8, "ls_iterations": 2},
     "contacts_8": {"max_contact_points": 8},
-    "contacts_12": {"max_contact_points": 12},
+    "contacts_12": {"max_contact_points": 12},  # the default to session 33 (8 since 34)
     "contacts_24": {"max_contact_points": 24},
     "contacts_uncapped": {"max_contact_points": None},
     "rk4": {"integrator": "rk4"},

@@ -27,13 +27,21 @@ has the tables and ``benchmarks/ant_throughput.py --variants ...`` times each on
   pyramid is not symmetric about the normal; the elliptic cone is, and the two agree.
 - Newton, ``iterations=4``, ``ls_iterations=4``: one env step of ants kicked into walls stays
   within 2.7e-4 (qpos) and 0.011 (qvel) of MuJoCo C run to convergence (100 / 50 iterations),
-  the same as with 8 line-search iterations; 2 Newton iterations give 0.74, CG (4) 2.3. In
+  the same as with 2 or 8 line-search iterations; 2 Newton iterations give 0.74, CG (4) 2.3,
+  CG (8) 0.58. 2 line-search iterations (1.03x more on an H200 with 8 contacts) are not taken:
+  over 5 free-running env steps MJX then parts from MuJoCo C with the same options by 0.024 in
+  qpos (0.0016 at 4), which ``tests/test_ant.py`` refuses, though both settings stand 0.024 from
+  C run to convergence. In
   float64, MJX and C with the same options agree to 3e-7 (qpos) and 2e-5 (qvel): what is left
   is numerics (float32, 4 iterations instead of 100), not a different model.
-- ``max_contact_points=12`` of the 100 candidate contacts (25 floor, 75 walls) reach the solver;
+- ``max_contact_points=8`` of the 100 candidate contacts (25 floor, 75 walls) reach the solver;
   kicked random rollouts in MuJoCo C never had more than 7 active at once (100,000 physics steps
-  per maze); 12, 24 and uncapped give the same result, and on an H100 at batch 32,768 12 steps
-  469k env steps/s against 304k with 24 (``benchmarks/results/ant_variants_h100.md``).
+  per maze); 8, 12, 24 and uncapped give the same result. On an H100 at batch 32,768, 12
+  contacts stepped 469k env steps/s against 304k with 24 (``benchmarks/results/ant_variants_h100.md``);
+  on an H200, 8 contacts stepped 663k against 541k with 12, the default to session 33
+  (``benchmarks/results/ant_throughput_h200_session34/``; the fidelity check of both,
+  ``benchmarks/results/ant_variants_cpu_session33/``; ``tests/test_ant.py``'s free-running
+  check reads 8 and 12 the same to the last digit).
 - Euler integrator, MuJoCo's default, with implicit joint damping (ours: SPEC names none; the
   efficient-HRL XML's RK4 costs four full forward passes, collisions included, per physics step).
 - The state kept between env steps is ``qpos, qvel, qacc_warmstart`` (424 bytes per env with
@@ -125,7 +133,7 @@ def _local_wall_bodies(spec: maze_lib.MazeSpec) -> str:
 
 def ant_maze_xml(spec: maze_lib.MazeSpec, *, full_walls: bool = False, solver: str = "newton",
                  iterations: int = 4, ls_iterations: int = 4, integrator: str = "euler",
-                 cone: str = "elliptic", max_contact_points: int = 12, wall_rgba=None) -> str:
+                 cone: str = "elliptic", max_contact_points: int = 8, wall_rgba=None) -> str:
     """The MJCF of the ant in ``spec``'s maze.
 
     With ``full_walls=False`` (the env's model) the ant collides with the ``N_LOCAL_WALLS`` mocap
@@ -203,7 +211,7 @@ class AntMazeEnv(XYGoalTask):
     def __init__(self, grid, *, name: str = "AntMaze", horizon: int = 350,
                  goal_radius: float = 1.0, scale: float = 4.0, frame_skip: int = 5,
                  solver: str = "newton", iterations: int = 4, ls_iterations: int = 4,
-                 integrator: str = "euler", cone: str = "elliptic", max_contact_points: int = 12,
+                 integrator: str = "euler", cone: str = "elliptic", max_contact_points: int = 8,
                  diverge_limit: float = 1e3, z_range=(0.05, 3.0), wall_rgba=None):
         for field, value, allowed in (("solver", solver, _SOLVERS),
                                       ("integrator", integrator, _INTEGRATORS),

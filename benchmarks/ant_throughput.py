@@ -40,6 +40,7 @@ VARIANTS = {  # name -> AntMazeEnv keyword overrides (on top of the env's defaul
     "newton_it2_ls4": {"iterations": 2, "ls_iterations": 4},
     "newton_it4_ls8": {"iterations": 4, "ls_iterations": 8},
     "newton_it4_ls2": {"iterations": 4, "ls_iterations": 2},
+    "newton_it3": {"iterations": 3},
     "cg_it8": {"solver": "cg", "iterations": 8},
     "contacts_8_ls2": {"max_contact_points": 8, "ls_iterations": 2},
     "contacts_8": {"max_contact_points": 8},

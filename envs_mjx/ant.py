@@ -27,8 +27,8 @@ has the tables and ``benchmarks/ant_throughput.py --variants ...`` times each on
   pyramid is not symmetric about the normal; the elliptic cone is, and the two agree.
 - Newton, ``iterations=4``, ``ls_iterations=4``: one env step of ants kicked into walls stays
   within 2.7e-4 (qpos) and 0.011 (qvel) of MuJoCo C run to convergence (100 / 50 iterations),
-  the same as with 2 or 8 line-search iterations; 2 Newton iterations give 0.74, CG (4) 2.3,
-  CG (8) 0.58. 2 line-search iterations (1.03x more on an H200 with 8 contacts) are not taken:
+  the same as with 2 or 8 line-search iterations; 3 Newton iterations give 0.21, 2 give 0.74,
+  CG (4) 2.3, CG (8) 0.58. 2 line-search iterations (1.03x more on an H200 with 8 contacts) are not taken:
   over 5 free-running env steps MJX then parts from MuJoCo C with the same options by 0.024 in
   qpos (0.0016 at 4), which ``tests/test_ant.py`` refuses, though both settings stand 0.024 from
   C run to convergence. In

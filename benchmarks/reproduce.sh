@@ -40,7 +40,7 @@ for f in metrics.jsonl config.json summary.json curves.png; do
   [ -f "$run/$f" ] && cp "$run/$f" "$out/"
 done
 if [ "$rc" != 0 ]; then echo "training exited with $rc; what it wrote is in $out" >&2; exit "$rc"; fi
-python3 benchmarks/inspect_run.py "$run" --out "$run" 2>&1 | grep --line-buffered -v "import warp\|import mujoco_warp" | tail -40
+python3 benchmarks/inspect_run.py "$run" --out "$run" 2>&1 | grep --line-buffered -v "import warp\|import mujoco_warp"
 for f in diag.json diag.png; do
   [ -f "$run/$f" ] && cp "$run/$f" "$out/"
 done

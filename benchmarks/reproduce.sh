@@ -17,7 +17,9 @@
 # diag.png, curves_redrawn.png: 8 files, the device tool's limit, so add nothing to OUT.
 # Time: TIME_LIMIT_S is train's --time-limit (compile included; no chunk starts that would end
 # past it). After training, the inspection and the plots took 70 s on an H100 (session 6, 4
-# members), so a 10-minute device call fits TIME_LIMIT_S <= 500 (less for 20 members).
+# members; 69 s on an H200, session 34), so a 10-minute device call fits TIME_LIMIT_S <= 500
+# (less for 20 members, and ~60 s less for Point3WayMaze / Ant2WayMaze, whose goal-by-goal
+# evaluation follows).
 set -euo pipefail
 preset=${1:?preset}; seeds=${2:-4}; limit=${3:-500}; out=${4:-results_$preset}; shift $(( $# < 4 ? $# : 4 ))
 here=$(cd "$(dirname "$0")/.." && pwd)
@@ -44,4 +46,10 @@ python3 benchmarks/inspect_run.py "$run" --out "$run" 2>&1 | grep --line-buffere
 for f in diag.json diag.png; do
   [ -f "$run/$f" ] && cp "$run/$f" "$out/"
 done
+# the n-way mazes: success goal by goal (the trainer's evaluation mixes the goals), printed
+# into log.txt only (OUT holds 8 files already); about a minute more on a GPU
+case "$preset" in
+  *3Way*|*2Way*) python3 benchmarks/eval_goals.py "$run" --episodes 32 2>&1 \
+                   | grep --line-buffered -v "import warp\|import mujoco_warp" || true ;;
+esac
 python3 benchmarks/plot_results.py "$out" --out "$out/curves_redrawn.png" | head -12 || true

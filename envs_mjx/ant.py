@@ -28,16 +28,17 @@ has the tables and ``benchmarks/ant_throughput.py --variants ...`` times each on
 - Newton, ``iterations=4``, ``ls_iterations=4``: one env step of ants kicked into walls stays
   within 2.7e-4 (qpos) and 0.011 (qvel) of MuJoCo C run to convergence (100 / 50 iterations),
   the same as with 2 or 8 line-search iterations; 3 Newton iterations give 0.21, 2 give 0.74,
-  CG (4) 2.3, CG (8) 0.58. 2 line-search iterations (1.03x more on an H200 with 8 contacts) are not taken:
-  over 5 free-running env steps MJX then parts from MuJoCo C with the same options by 0.024 in
-  qpos (0.0016 at 4), which ``tests/test_ant.py`` refuses, though both settings stand 0.024 from
-  C run to convergence. In
+  CG (4) 2.3, CG (8) 0.58. 2 line-search iterations (1.03x more on an H200 with 8 contacts)
+  are not taken: over 5 free-running env steps MJX then parts from MuJoCo C with the same
+  options by 0.024 in qpos (0.0016 at 4), which ``tests/test_ant.py`` refuses, though both
+  settings stand 0.024 from C run to convergence (``benchmarks/ant_freerun.py``). In
   float64, MJX and C with the same options agree to 3e-7 (qpos) and 2e-5 (qvel): what is left
   is numerics (float32, 4 iterations instead of 100), not a different model.
 - ``max_contact_points=8`` of the 100 candidate contacts (25 floor, 75 walls) reach the solver;
   kicked random rollouts in MuJoCo C never had more than 7 active at once (100,000 physics steps
   per maze); 8, 12, 24 and uncapped give the same result. On an H100 at batch 32,768, 12
-  contacts stepped 469k env steps/s against 304k with 24 (``benchmarks/results/ant_variants_h100.md``);
+  contacts stepped 469k env steps/s against 304k with 24
+  (``benchmarks/results/ant_variants_h100.md``);
   on an H200, 8 contacts stepped 663k against 541k with 12, the default to session 33
   (``benchmarks/results/ant_throughput_h200_session34/``; the fidelity check of both,
   ``benchmarks/results/ant_variants_cpu_session33/``; ``tests/test_ant.py``'s free-running

@@ -178,22 +178,28 @@ def test_fidelity_against_mujoco_c_with_wall_contact(umaze):
     assert not np.asarray(s.done).any()
 
 
-def test_short_rollout_matches_mujoco_c(umaze):
-    """Free-running MJX and MuJoCo C from the same start under the same actions stay within
-    2e-2 in qpos over 5 env steps (contact events amplify the float32 one-step error)."""
-    j = umaze
-    m = mujoco.MjModel.from_xml_string(j.env.xml)
+def free_run_qpos(j, m, env_steps: int = 5):
+    """``(MJX qpos, MuJoCo C qpos)``, each (B, 15), after ``env_steps`` free-running env steps
+    of the same random actions from ``_wall_states``' UMaze start, C stepping model ``m``
+    (the env's XML, or it with other solver options: ``benchmarks/ant_freerun.py``)."""
     s, _ = _wall_states(j, jax.random.PRNGKey(2))
     datas = [mujoco.MjData(m) for _ in range(B)]
     for b, d in enumerate(datas):
         _set_c(d, np.asarray(s.qpos[b]), np.asarray(s.qvel[b]))
     rng = np.random.default_rng(2)
-    for _ in range(5):
+    for _ in range(env_steps):
         action = rng.uniform(-1, 1, (B, 8)).astype(np.float32)
         for b, d in enumerate(datas):
             _c_step(j, m, d, action[b])
         s = j.step(s, jnp.asarray(action))
-    np.testing.assert_allclose(np.asarray(s.qpos), np.stack([d.qpos for d in datas]), atol=2e-2)
+    return np.asarray(s.qpos), np.stack([d.qpos for d in datas])
+
+
+def test_short_rollout_matches_mujoco_c(umaze):
+    """Free-running MJX and MuJoCo C from the same start under the same actions stay within
+    2e-2 in qpos over 5 env steps (contact events amplify the float32 one-step error)."""
+    mjx_qpos, c_qpos = free_run_qpos(umaze, mujoco.MjModel.from_xml_string(umaze.env.xml))
+    np.testing.assert_allclose(mjx_qpos, c_qpos, atol=2e-2)
 
 
 @pytest.mark.parametrize("maze", ["umaze", "two_way"])

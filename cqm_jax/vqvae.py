@@ -43,18 +43,40 @@ class ConvEncoder(nn.Module):
         return nn.Dense(self.out)(x.reshape(x.shape[:-3] + (-1,)))
 
 
+def depth_to_space(x, r: int = 2):
+    """(..., H, W, r*r*C) -> (..., r*H, r*W, C): each input pixel's channels fill an r x r block."""
+    *lead, h, w, c = x.shape
+    x = x.reshape(*lead, h, w, r, r, c // (r * r))
+    x = jnp.moveaxis(x, -3, -4)  # (..., h, w, r_row, r_col, C) -> (..., h, r_row, w, r_col, C)
+    return x.reshape(*lead, h * r, w * r, c // (r * r))
+
+
 class ConvDecoder(nn.Module):
-    """latent -> 4x4x128 -> four stride-2 transposed convolutions -> HxWxC."""
+    """latent -> (H/16)x(W/16)x128 -> four stride-2 upsamplings -> HxWxC.
+
+    ``upsample="transpose"``: 4x4 transposed convolutions (the encoder's mirror).
+    ``upsample="subpixel"`` (ours, a speed variant): each upsampling is a 3x3 convolution to
+    4x the channels followed by ``depth_to_space`` (sub-pixel convolution, Shi et al. 2016): every
+    output pixel sees the same 2x2-input neighbourhood a 4x4 stride-2 transposed convolution
+    gives it (and more), without the zero-dilated input that transposed convolutions and their
+    gradients run on.
+    """
     image_shape: tuple[int, int, int]
+    upsample: str = "transpose"
 
     @nn.compact
     def __call__(self, z):
         h, w, c = self.image_shape
         x = nn.relu(nn.Dense((h // 16) * (w // 16) * 128)(z))
         x = x.reshape(z.shape[:-1] + (h // 16, w // 16, 128))
-        for ch in (64, 64, 32):
-            x = nn.relu(nn.ConvTranspose(ch, (4, 4), strides=(2, 2), padding="SAME")(x))
-        return nn.ConvTranspose(c, (4, 4), strides=(2, 2), padding="SAME")(x)
+        for i, ch in enumerate((64, 64, 32, c)):
+            if self.upsample == "transpose":
+                x = nn.ConvTranspose(ch, (4, 4), strides=(2, 2), padding="SAME")(x)
+            else:
+                x = depth_to_space(nn.Conv(4 * ch, (3, 3), padding="SAME")(x), 2)
+            if i < 3:
+                x = nn.relu(x)
+        return x
 
 
 @struct.dataclass
@@ -308,12 +330,15 @@ def make_vqvae(obs_size: int, num_codes: int = 128, code_dim: int = 64,
                commitment: float = 0.25, encoder: str = "mlp",
                image_shape: tuple[int, int, int] | None = None,
                normalizer: str = "running", obs_shift=None, obs_scale=None,
-               min_std: float = 1e-3) -> VQVAE:
+               min_std: float = 1e-3, upsample: str = "transpose") -> VQVAE:
     """Build a VQ-VAE (Sec. 4.1): k = ``num_codes`` codes of dim ``code_dim`` (paper: 128 x 64
-    for states, latent 32 for images); MLP ``hidden`` layers or the small conv net."""
+    for states, latent 32 for images); MLP ``hidden`` layers or the small conv net, whose
+    decoder upsamples by ``upsample`` (``ConvDecoder``)."""
     for name, val in (("obs_size", obs_size), ("num_codes", num_codes), ("code_dim", code_dim)):
         if int(val) < 1:
             raise ValueError(f"{name} must be >= 1, got {val}")
+    if upsample not in ("transpose", "subpixel"):
+        raise ValueError(f"upsample must be 'transpose' or 'subpixel', got {upsample!r}")
     if not 0.0 <= decay < 1.0:
         raise ValueError(f"decay must be in [0, 1), got {decay}")
     if eps <= 0 or commitment < 0:
@@ -333,7 +358,7 @@ def make_vqvae(obs_size: int, num_codes: int = 128, code_dim: int = 64,
             raise ValueError(f"obs_size {obs_size} != prod(image_shape {image_shape})")
         obs_shape, normalizer = tuple(int(s) for s in image_shape), "image"
         obs_shift, obs_scale = 127.5, 127.5
-        enc, dec = ConvEncoder(code_dim), ConvDecoder(obs_shape)
+        enc, dec = ConvEncoder(code_dim), ConvDecoder(obs_shape, upsample)
     else:
         raise ValueError(f"encoder must be 'mlp' or 'conv', got {encoder!r}")
     if normalizer == "fixed":

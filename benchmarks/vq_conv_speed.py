@@ -1,0 +1,149 @@
+"""The image pieces' convolutions on the device: one conv VQ-VAE update and one agent conv
+encoder's forward + backward, per variant, vmapped over members.
+
+    python benchmarks/vq_conv_speed.py --members 4 --out $OUT/vq_conv_speed.json   # on a GPU
+    python benchmarks/vq_conv_speed.py --members 1 --steps 2 --repeats 1 --batch 8   # CPU check
+
+Why: session 35's first PointNMaze-Viz run on an H200 made 89 env steps/s for 4 members, and a
+profile of one chunk put the conv VQ-VAE's update (its decoder's transposed convolutions above
+all) at ~62 % of the kernel time and the agent's ``PixelEncoder`` at ~27 %.
+
+Pieces (each a ``lax.scan`` of ``--steps`` steps inside one jit, vmapped over ``--members``,
+median of ``--repeats`` timed calls after a warm-up; lower + compile timed apart):
+  vq_<upsample>[_bf16]   ``VQVAE.update`` at batch ``--batch`` on random 64x64x3 uint8 images,
+                         decoder upsampling ``transpose`` (the trainer's) or ``subpixel``;
+                         ``_bf16``: traced under ``jax.default_matmul_precision("bfloat16")``
+  enc[_bf16]             ``PixelEncoder`` (the -Viz presets' 32 filters, strides 2,2,2,1,
+                         50 features) forward + backward of a scalar loss at batch ``--batch``,
+                         with an Adam step
+Prints a table (ms per step of all members together, and per member) and writes the JSON with
+``--out`` (a Markdown table beside it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from benchmarks.results_io import save_results  # noqa: E402
+
+PIECES = ("vq_transpose", "vq_subpixel", "vq_transpose_bf16", "vq_subpixel_bf16", "enc", "enc_bf16")
+
+
+def build(piece: str, members: int, batch: int, steps: int, image: int):
+    """``(fn, args)``: ``fn(*args)`` runs ``steps`` updates of the piece for every member."""
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    from cqm_jax.networks import PixelEncoder
+    from cqm_jax.vqvae import make_vqvae
+
+    shape = (image, image, 3)
+    keys = jax.random.split(jax.random.key(0), members)
+    imgs = jax.random.randint(jax.random.key(1), (members, 4 * batch) + shape, 0, 256
+                              ).astype(jnp.uint8)
+
+    def batch_of(pool, k):
+        return pool[jax.random.randint(k, (batch,), 0, pool.shape[0])]
+
+    if piece.startswith("vq_"):
+        upsample = piece.split("_")[1]
+        vq = make_vqvae(image * image * 3, 128, 32, encoder="conv", image_shape=shape,
+                        upsample=upsample)
+        state = jax.vmap(vq.init)(keys)
+
+        def one(s, pool, k):
+            def step(s, kk):
+                s, m = vq.update(s, batch_of(pool, kk), 3e-4)
+                return s, m["loss"]
+            return jax.lax.scan(step, s, jax.random.split(k, steps))
+    else:
+        enc = PixelEncoder(50, 32, (2, 2, 2, 1))
+        opt = optax.adam(3e-4)
+        params = jax.vmap(lambda k: enc.init(k, jnp.zeros((1,) + shape, jnp.uint8)))(keys)
+        state = (params, jax.vmap(opt.init)(params))
+
+        def one(s, pool, k):
+            def step(s, kk):
+                p, o = s
+                x = batch_of(pool, kk)
+                loss, g = jax.value_and_grad(lambda q: jnp.mean(enc.apply(q, x) ** 2))(p)
+                u, o = opt.update(g, o, p)
+                return (optax.apply_updates(p, u), o), loss
+            return jax.lax.scan(step, s, jax.random.split(k, steps))
+
+    precision = "bfloat16" if piece.endswith("_bf16") else None
+
+    def fn(s, pool, ks):
+        if precision is None:
+            return jax.vmap(one)(s, pool, ks)
+        with jax.default_matmul_precision(precision):
+            return jax.vmap(one)(s, pool, ks)
+
+    return fn, (state, imgs, keys)
+
+
+def time_piece(fn, args, repeats):
+    import jax
+    t = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t
+    jax.block_until_ready(compiled(*args))
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t)
+    times.sort()
+    return times[len(times) // 2], compile_s
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--members", type=int, default=4)
+    ap.add_argument("--batch", type=int, default=128)
+    ap.add_argument("--steps", type=int, default=50, help="updates per timed call")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--image", type=int, default=64)
+    ap.add_argument("--pieces", default=",".join(PIECES))
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    pieces = [p for p in args.pieces.split(",") if p]
+    for p in pieces:
+        if p not in PIECES:
+            raise ValueError(f"--pieces: unknown piece {p!r} (known: {', '.join(PIECES)})")
+    for name in ("members", "batch", "steps", "repeats"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.image < 16 or args.image % 16:
+        raise ValueError(f"--image must be a multiple of 16, got {args.image}")
+    import jax
+    rows = []
+    print(f"device {jax.devices()[0].device_kind}, {args.members} member(s), batch {args.batch}, "
+          f"{args.steps} steps per call", flush=True)
+    for p in pieces:
+        fn, fargs = build(p, args.members, args.batch, args.steps, args.image)
+        run_s, compile_s = time_piece(fn, fargs, args.repeats)
+        ms = 1000 * run_s / args.steps
+        rows.append(dict(piece=p, members=args.members, batch=args.batch, steps=args.steps,
+                         ms_per_step=ms, ms_per_member_step=ms / args.members,
+                         compile_s=compile_s))
+        print(f"{p:20s} {ms:9.3f} ms/step  {ms / args.members:9.3f} ms/member-step  "
+              f"compile {compile_s:.1f} s", flush=True)
+    lines = ["| piece | members | batch | ms per step | ms per member-step | compile s |",
+             "|---|---:|---:|---:|---:|---:|"]
+    lines += [f"| {r['piece']} | {r['members']} | {r['batch']} | {r['ms_per_step']:.3f} | "
+              f"{r['ms_per_member_step']:.3f} | {r['compile_s']:.1f} |" for r in rows]
+    print("\n".join(lines))
+    save_results(args.out, rows)
+    if args.out:
+        with open(os.path.splitext(args.out)[0] + ".md", "w") as f:
+            f.write("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()

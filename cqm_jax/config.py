@@ -93,6 +93,19 @@ class Config:
     encoder_features: int = 50
     encoder_filters: int = 32
     encoder_strides: tuple = (2, 2, 2, 1)
+    # image envs (ours): the conv VQ-VAE decoder's upsampling, "subpixel" (3x3 conv to 4x the
+    # channels + depth_to_space) or "transpose" (4x4 stride-2 transposed convs, the default to
+    # session 34). H200, batch 128, one VQ-VAE update (benchmarks/vq_conv_speed.py, session 35):
+    # 1.14 vs 4.32 ms for one member, 10.7 vs 16.0 ms for 4 vmapped members.
+    vq_upsample: str = "subpixel"
+    # how a chunk runs its members (ours; static): "vmap" batches them into one program step,
+    # "map" runs them one after another (lax.map) inside the same compiled chunk, "auto": map
+    # for image envs, vmap for state envs. Why: vmapping a convolution whose weights differ per
+    # member turns it into a grouped convolution, which cuDNN runs far slower than the plain
+    # one: on an H200 (session 35) one PixelEncoder forward+backward took 0.445 ms for one
+    # member and 6.41 ms for 4 vmapped members (14x), the sub-pixel VQ-VAE update 1.14 vs
+    # 10.7 ms (9.4x). The values are the same either way (tests/test_member_map.py).
+    member_map: str = "auto"
     # --- agent (traced)
     # SAC's temperature at initialisation (ours; traced since session 21, so held temperatures
     # sweep in one program: it sets each member's initial log-alpha, which then adapts at
@@ -427,6 +440,9 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(cfg.stored_landmarks == 0 or cfg.landmarks == "codes", "stored_landmarks",
          "must be 0 with landmarks='replay' (stored landmarks replace the decoded codes)")
     need(cfg.fuse_critics in ("auto", "on", "off"), "fuse_critics", "must be 'auto', 'on' or 'off'")
+    need(cfg.vq_upsample in ("subpixel", "transpose"), "vq_upsample",
+         "must be 'subpixel' or 'transpose'")
+    need(cfg.member_map in ("auto", "vmap", "map"), "member_map", "must be 'auto', 'vmap' or 'map'")
     need(cfg.matmul_precision in MATMUL_PRECISIONS, "matmul_precision",
          f"must be one of {sorted(MATMUL_PRECISIONS)}")
     need(cfg.activation_dtype in ACTIVATION_DTYPES, "activation_dtype",

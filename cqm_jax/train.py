@@ -47,6 +47,8 @@ FIELD_HELP = {
     "encoder_features": "image envs: critic conv-encoder output features",
     "encoder_filters": "image envs: critic conv-encoder channels per layer",
     "encoder_strides": "image envs: critic conv-encoder strides, one per 3x3 layer",
+    "vq_upsample": "image envs: conv VQ-VAE decoder upsampling, subpixel or transpose (ours)",
+    "member_map": "members in a chunk: auto (map for image envs, else vmap), vmap (batched), map (one after another; ours)",
     "landmark_candidates": "image envs and stored_landmarks: recent observations scanned per rebuild for landmarks",
     "hidden": "actor/critic hidden sizes, e.g. 256,256,256",
     "batch_size": "RL minibatch size", "buffer_size": "RL replay capacity in transitions",

@@ -71,6 +71,7 @@ from flax import struct
 from cqm_jax import config as config_lib
 from cqm_jax import curriculum as curr_lib
 from cqm_jax import graph as graph_lib
+from cqm_jax import sharding
 from cqm_jax import waypoints as wp_lib
 from cqm_jax.agents import AgentState, make_agent
 from cqm_jax.baseline import is_image_env, make_baseline
@@ -697,6 +698,25 @@ class Trainer:
         return (((it + 1) % self.cfg.graph_every == 0)
                 & (it + 1 >= self.sizes["first_rebuild"]))
 
+    def member_map(self) -> str:
+        """``cfg.member_map`` resolved: "map" or "vmap" ("auto": map for image envs)."""
+        mode = self.cfg.member_map
+        return ("map" if self.image else "vmap") if mode == "auto" else mode
+
+    def per_member(self):
+        """``f(members, hparams, it, rebuild) -> (members, metrics)``: one iteration of every
+        member, vmapped or (``member_map`` "map") one member after another per device
+        (``map_members``, d from ``sharding.member_mesh``)."""
+        if self.member_map() == "vmap":
+            return jax.vmap(self.iteration, in_axes=(0, 0, None, None))
+        d = sharding.member_mesh(self.n_members).devices.size
+
+        def mapped(members, hparams, it, rebuild):
+            return map_members(lambda m, h: self.iteration(m, h, it, rebuild),
+                               (members, hparams), d)
+
+        return mapped
+
     def train_chunk(self, state: RunState, hparams: dict):
         """``cfg.iters_per_chunk`` iterations of every member in one ``lax.scan``.
 
@@ -704,7 +724,7 @@ class Trainer:
         metrics stacked as (iters_per_chunk, n_members).
         """
         cfg = self.cfg
-        per_member = jax.vmap(self.iteration, in_axes=(0, 0, None, None))
+        per_member = self.per_member()
 
         def body(carry, _):
             members, it = carry
@@ -718,6 +738,29 @@ class Trainer:
         metrics["env_steps"] = (state.env_steps + self.sizes["steps_per_iter"]
                                 * (jnp.arange(cfg.iters_per_chunk, dtype=jnp.int32) + 1))
         return RunState(members=members, iteration=it, env_steps=env_steps), metrics
+
+
+def map_members(fn, xs, d: int = 1):
+    """``vmap(fn)(*xs)`` computed one member after another (``lax.map``) on each of ``d``
+    devices: with the n members in d contiguous blocks of n / d (as ``sharding`` places them,
+    device k holding block k), scan step j takes member j of every block, vmapped over the d
+    blocks (the partitioner gives each device its own), so no device waits on another's.
+    ``d`` = 1: a plain ``lax.map``. ``xs``: a tuple of pytrees with leading member axis n."""
+    n = jax.tree.leaves(xs)[0].shape[0]
+    if d < 1 or n % d:
+        raise ValueError(f"d must be >= 1 and divide the {n} members, got {d}")
+    if d == 1:
+        return jax.lax.map(lambda a: fn(*a), xs)
+    q = n // d
+
+    def split(x):  # (n, ...) -> (q, d, ...)
+        return jnp.swapaxes(x.reshape((d, q) + x.shape[1:]), 0, 1)
+
+    def join(x):  # (q, d, ...) -> (n, ...)
+        return jnp.swapaxes(x, 0, 1).reshape((n,) + x.shape[2:])
+
+    out = jax.lax.map(lambda a: jax.vmap(fn)(*a), jax.tree.map(split, xs))
+    return jax.tree.map(join, out)
 
 
 def pick_per_code(key, codes: jax.Array, k: int) -> jax.Array:
@@ -762,7 +805,7 @@ def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:
         buffer = make_image_buffer(cfg.buffer_size, env.horizon, shape, env.state_size,
                                    env.action_size)
         vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, encoder="conv",
-                        image_shape=shape)
+                        image_shape=shape, upsample=cfg.vq_upsample)
     else:
         buffer = make_buffer(cfg.buffer_size, env.horizon, env.observation_size, env.action_size)
         vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, cfg.vq_hidden)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cqm_jax.vqvae import make_vqvae
+from cqm_jax.vqvae import depth_to_space, make_vqvae
 
 C, K = 8, 16
 _rng = np.random.default_rng(0)
@@ -94,9 +94,10 @@ def test_running_normalisation_and_traced_lr_under_vmap():
     assert all(np.allclose(a[1], b[1]) for a, b in zip(p0, p1))  # lr 0 left seed 1 as it was
 
 
-def test_conv_variant_shapes_and_step():
+@pytest.mark.parametrize("upsample", ["subpixel", "transpose"])
+def test_conv_variant_shapes_and_step(upsample):
     vq = make_vqvae(64 * 64 * 3, num_codes=8, code_dim=32, encoder="conv",
-                    image_shape=(64, 64, 3))
+                    image_shape=(64, 64, 3), upsample=upsample)
 
     @jax.jit
     def run(key, imgs):
@@ -113,7 +114,48 @@ def test_conv_variant_shapes_and_step():
     assert 0.0 < float(jnp.mean(rec)) < 255.0
 
 
+def test_depth_to_space_fills_each_block_from_one_pixels_channels():
+    x = jnp.arange(2 * 3 * 4 * 8, dtype=jnp.float32).reshape(2, 3, 4, 8)
+    y = np.asarray(depth_to_space(x, 2))
+    assert y.shape == (2, 6, 8, 2)
+    xn = np.asarray(x)
+    for a in range(2):
+        for b in range(2):  # output pixel (2i + a, 2j + b), channel c = input channel (2a + b) * 2 + c
+            np.testing.assert_array_equal(y[:, a::2, b::2, :], xn[..., (2 * a + b) * 2:(2 * a + b) * 2 + 2])
+
+
+@pytest.mark.parametrize("upsample", ["subpixel", "transpose"])
+def test_conv_decoders_learn_to_reconstruct(upsample):
+    """Both upsamplings fit four fixed 16x16 images from a data-initialised codebook: after 100
+    updates the reconstruction error (1 ~ untrained) is below the 0.50 at which a decoder that
+    only outputs the images' mean stalls (measured: 0.29 subpixel, 0.32 transpose)."""
+    vq = make_vqvae(16 * 16 * 3, num_codes=4, code_dim=8, encoder="conv", image_shape=(16, 16, 3),
+                    upsample=upsample)
+    yy, xx = np.mgrid[0:16, 0:16]
+    zero = np.zeros_like(xx)
+    imgs = np.stack([np.stack([(xx < 8) * 255, (yy < 8) * 255, zero], -1),
+                     np.stack([zero, (xx >= 8) * 255, (yy >= 8) * 255], -1),
+                     np.full((16, 16, 3), 200), np.stack([(xx + yy) * 8, xx * 16, yy * 16], -1)])
+    imgs = jnp.asarray(np.clip(imgs, 0, 255), jnp.uint8)
+
+    @jax.jit
+    def fit(key):
+        k_init, k_data = jax.random.split(key)
+        state = vq.init_codebook_from_data(vq.init(k_init), imgs, k_data)
+
+        def step(st, _):
+            st, m = vq.update(st, imgs, 1e-3)
+            return st, m["recon"]
+        return jax.lax.scan(step, state, None, length=100)[1]
+
+    recon = np.asarray(fit(jax.random.PRNGKey(0)))
+    assert np.all(np.isfinite(recon))
+    assert recon[-5:].mean() < 0.45 and recon[-5:].mean() < 0.7 * recon[0], (recon[0], recon[-5:])
+
+
 def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="upsample must be 'transpose' or 'subpixel', got 'nearest'"):
+        make_vqvae(12, encoder="conv", image_shape=(16, 16, 3), upsample="nearest")
     with pytest.raises(ValueError, match="num_codes"):
         make_vqvae(6, num_codes=0)
     with pytest.raises(ValueError, match="encoder"):

@@ -50,6 +50,43 @@ def route_cells(spec):
     return np.array([spec.cell_center(i, j) for i, j in order], np.float32)
 
 
+def make_rollouts(env, cells, heading="uniform"):
+    """Jitted ``(keys (B,), cell index (B,)) -> observations (B, 150, obs)``: episodes of small
+    random actions (0.3 of the range) started at random spots of route cells ``cells[i]``
+    (+-1.5), heading uniform or fixed to ``heading`` (radians)."""
+    import jax
+
+    def roll(key, cell):
+        k_r, k_p, k_xy, k_a = jax.random.split(key, 4)
+        s = env.reset(k_r)
+        s = env._place(s, cells[cell] + jax.random.uniform(k_xy, (2,), minval=-1.5, maxval=1.5), k_p)
+        if heading != "uniform":
+            s = s.replace(qpos=s.qpos.at[2].set(float(heading)))
+
+        def body(s, k):
+            a = jax.random.uniform(k, (env.action_size,), minval=env.action_low,
+                                   maxval=env.action_high) * 0.3
+            s = env.step(s, a)
+            return s, s.obs
+
+        _, obs = jax.lax.scan(body, s, jax.random.split(k_a, 150))
+        return obs
+
+    return jax.jit(jax.vmap(roll))
+
+
+def achieved_sets(rollouts, c, n, obs_size):
+    """Two draws of ``n`` observations (achieved samples, and the ``like`` states the final-goal
+    examples copy) from 128 episodes spread over the first ``c`` route cells."""
+    import jax
+    import jax.numpy as jnp
+    which = jnp.asarray(np.resize(np.arange(c), 128))
+    obs = rollouts(jax.random.split(jax.random.PRNGKey(c), 128), which).reshape(-1, obs_size)
+    q = obs[jax.random.randint(jax.random.PRNGKey(2), (n,), 0, obs.shape[0])]
+    other = obs[jax.random.randint(jax.random.PRNGKey(3), (n,), 0, obs.shape[0])]
+    return q, other
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--env", default="PointNMaze")
@@ -80,23 +117,7 @@ def main():
     cells = jnp.asarray(route_cells(env.spec))
     n = args.samples
 
-    def roll(key, cell):
-        k_r, k_p, k_xy, k_a = jax.random.split(key, 4)
-        s = env.reset(k_r)
-        s = env._place(s, cells[cell] + jax.random.uniform(k_xy, (2,), minval=-1.5, maxval=1.5), k_p)
-        if args.heading != "uniform":
-            s = s.replace(qpos=s.qpos.at[2].set(float(args.heading)))
-
-        def body(s, k):
-            a = jax.random.uniform(k, (env.action_size,), minval=env.action_low,
-                                   maxval=env.action_high) * 0.3
-            s = env.step(s, a)
-            return s, s.obs
-
-        _, obs = jax.lax.scan(body, s, jax.random.split(k_a, 150))
-        return obs
-
-    rollouts = jax.jit(jax.vmap(roll))
+    rollouts = make_rollouts(env, cells, args.heading)
     examples = {"single": jnp.asarray(env.final_goals, jnp.float32),
                 "rest": env.final_goal_samples(jax.random.PRNGKey(4), n)}
     rows = []
@@ -118,10 +139,7 @@ def main():
                          kl=kl, alpha=alpha))
 
     for c in sorted(set(cover_counts) or default_counts, reverse=True):
-        which = jnp.asarray(np.resize(np.arange(c), 128))
-        obs = rollouts(jax.random.split(jax.random.PRNGKey(c), 128), which).reshape(-1, env.observation_size)
-        q = obs[jax.random.randint(jax.random.PRNGKey(2), (n,), 0, obs.shape[0])]
-        other = obs[jax.random.randint(jax.random.PRNGKey(3), (n,), 0, obs.shape[0])]
+        q, other = achieved_sets(rollouts, c, n, env.observation_size)
         ex = dict(examples, like=env.final_goal_samples(jax.random.PRNGKey(5), n, like=other))
         for bw in [float(b) for b in args.bandwidths.split(",")]:
             for space in ("obs", "xy"):

@@ -81,6 +81,7 @@ def main(argv=None):
     counts = sorted(set(cover_counts) or {total, total - 1, max(1, (2 * total) // 3),
                                           max(1, total // 2)}, reverse=True)
     n = args.samples
+    t0 = time.perf_counter()
     rollouts = make_rollouts(inner, cells)
     render = jax.jit(lambda s: jax.lax.map(env.render_state, s, batch_size=256))
     sets = {}
@@ -88,29 +89,31 @@ def main(argv=None):
         q, other = achieved_sets(rollouts, c, n, inner.observation_size)
         goal = inner.final_goal_samples(jax.random.PRNGKey(5), n, like=other)
         sets[c] = dict(q=q, goal=goal, q_img=render(q), goal_img=render(goal))
+    print(f"sets of {counts} cells rendered ({time.perf_counter() - t0:.0f} s)", flush=True)
 
     vq = make_vqvae(env.observation_size, 128, 32, encoder="conv",
                     image_shape=tuple(env.observation_shape), upsample=args.upsample)
     state0 = vq.init(jax.random.PRNGKey(0))
     pool = sets[counts[0]]["q_img"]  # the widest coverage: a VQ-VAE that has seen the maze
 
-    @jax.jit
-    def train(state, key):
-        state = vq.init_codebook_from_data(state, pool[:512], key)
-
-        def step(s, k):
-            s, m = vq.update(s, pool[jax.random.randint(k, (args.batch,), 0, pool.shape[0])], 3e-4)
-            return s, m["recon"]
-        return jax.lax.scan(step, state, jax.random.split(key, args.train_steps))
-
+    # one jitted step per Python iteration: on a 2-core CPU a lax.scan of conv updates ran far
+    # slower than the same steps one call at a time (10 min for < 300 steps vs ~0.3 s a step)
+    step = jax.jit(lambda st, k: vq.update(st, pool[jax.random.randint(k, (args.batch,), 0,
+                                                                        pool.shape[0])], 3e-4))
     t = time.perf_counter()
-    trained, recon = train(state0, jax.random.PRNGKey(1))
+    trained = jax.jit(vq.init_codebook_from_data)(state0, pool[:512], jax.random.PRNGKey(1))
+    recon = []
+    for k in jax.random.split(jax.random.PRNGKey(2), args.train_steps):
+        trained, m = step(trained, k)
+        recon.append(float(m["recon"]))
     recon = np.asarray(recon)
     train_s = time.perf_counter() - t
+    print(f"VQ-VAE trained ({train_s:.0f} s)", flush=True)
     encoders = {"untrained": state0, "trained": trained}
     encode = jax.jit(lambda st, x: jax.lax.map(lambda b: vq.encode(st, b), x, batch_size=256))
 
     rows = []
+    kl_fn = jax.jit(cur.kde_kl)  # one compile per input shape, bandwidth traced
 
     def add(c, space, bw, kl):
         rows.append(dict(cells_covered=c, of=total, space=space, bandwidth=bw, kl=kl,
@@ -118,12 +121,15 @@ def main(argv=None):
 
     for c in counts:
         s = sets[c]
-        spaces = {"state": (s["goal"], s["q"]), "xy": (s["goal"][:, :2], s["q"][:, :2])}
+        flat = lambda im: im.reshape(im.shape[0], -1).astype(jnp.float32)
+        spaces = {"state": (s["goal"], s["q"]), "xy": (s["goal"][:, :2], s["q"][:, :2]),
+                  "pixels": (flat(s["goal_img"]), flat(s["q_img"]))}
         for name, st in encoders.items():
             spaces[f"latent_{name}"] = (encode(st, s["goal_img"]), encode(st, s["q_img"]))
         for space, (p, q) in spaces.items():
             for bw in bandwidths:
-                add(c, space, bw, float(cur.kde_kl(p, q, bw)))
+                add(c, space, bw, float(kl_fn(p, q, bw)))
+        print(f"{c} cells: KLs done ({time.perf_counter() - t0:.0f} s)", flush=True)
 
     print(f"{args.env}: route of {total} cells; {n} samples a side; VQ-VAE ({args.upsample}) "
           f"trained {args.train_steps} steps in {train_s:.0f} s, recon {recon[:1].round(3).tolist()}"

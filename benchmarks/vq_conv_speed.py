@@ -25,9 +25,9 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from benchmarks.component_speed import _time as time_piece  # noqa: E402
 from benchmarks.results_io import save_results  # noqa: E402
 
 PIECES = ("vq_transpose", "vq_subpixel", "vq_transpose_bf16", "vq_subpixel_bf16", "enc", "enc_bf16")
@@ -85,21 +85,6 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
             return jax.vmap(one)(s, pool, ks)
 
     return fn, (state, imgs, keys)
-
-
-def time_piece(fn, args, repeats):
-    import jax
-    t = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t
-    jax.block_until_ready(compiled(*args))
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        times.append(time.perf_counter() - t)
-    times.sort()
-    return times[len(times) // 2], compile_s
 
 
 def main(argv=None):

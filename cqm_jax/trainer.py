@@ -441,17 +441,8 @@ class Trainer:
         cfg, env = self.cfg, self.env
         k_kde, k_res, k_cand, k_rs, k_gf, k_lm = jax.random.split(key, 6)
         k_like, k_gf = jax.random.split(k_gf)
-        def one(ka, kl, kf):
-            achieved, _ = self._recent(m, ka, cfg.kde_samples)
-            # final-goal example states as the state path makes them: other recent states
-            # moved into the success disc (``like=``), so no MJX reset and settle is traced
-            _, like = self._recent(m, kl, cfg.kde_samples)
-            final_states = env.final_goal_samples(kf, cfg.kde_samples, like=like)
-            final = env.render_state(final_states)
-            return self._goal_kl(self._vq_latents(m.vq, final), self._vq_latents(m.vq, achieved),
-                                 final_states, hp["kde_bandwidth"], hp["alpha_per_goal"])
-
-        kl = _mean_of_draws(one, (k_kde, k_like, k_gf), cfg.kde_repeats)
+        kl = _mean_of_draws(lambda ka, kl, kf: self.image_kl(m, ka, kl, kf, hp),
+                            (k_kde, k_like, k_gf), cfg.kde_repeats)
         alpha = self._alpha(kl, hp)
         vq = self._resample_codes(m, m.vq, k_res, k_rs, usage=m.curriculum.counts)
         cand_img, cand_state = self._recent(m, k_cand, cfg.landmark_candidates)
@@ -510,6 +501,23 @@ class Trainer:
         ep = jax.random.randint(k_ep, (n,), 0, jnp.maximum(vb.size, 1))
         t = jax.random.randint(k_t, (n,), 0, h1)
         return vb.obs[ep, t]
+
+    def image_kl(self, m: MemberState, k_achieved, k_like, k_final, hp):
+        """Eq. 6's KL for image envs, one draw: ``kde_samples`` recent images against as many
+        final-goal examples, whose states are other recent states moved into the success disc
+        (``like=``, as the state path; no MJX reset and settle is traced). ``kde_space``
+        "latent": both rendered / taken as images and encoded (VQ z_e); "state": their
+        underlying states."""
+        cfg, env = self.cfg, self.env
+        achieved, achieved_states = self._recent(m, k_achieved, cfg.kde_samples)
+        _, like = self._recent(m, k_like, cfg.kde_samples)
+        final_states = env.final_goal_samples(k_final, cfg.kde_samples, like=like)
+        if cfg.kde_space == "state":
+            return self._goal_kl(final_states, achieved_states, final_states,
+                                 hp["kde_bandwidth"], hp["alpha_per_goal"])
+        final = env.render_state(final_states)
+        return self._goal_kl(self._vq_latents(m.vq, final), self._vq_latents(m.vq, achieved),
+                             final_states, hp["kde_bandwidth"], hp["alpha_per_goal"])
 
     def _goal_kl(self, final, achieved, final_states, bandwidth, per_goal):
         """Eq. 6's KL of the final-goal examples ``final`` against the ``achieved`` samples

@@ -256,8 +256,34 @@ def test_kde_on_vq_latents_is_finite_and_drops_when_achieved_covers_the_goal(tra
     assert float(kl_cover) < float(kl_far)
 
 
+def test_kde_space_state_reads_the_images_states_and_latent_their_encodings(env):
+    """``kde_space``: "state" computes Eq. 6's KL on the sampled images' underlying states (the
+    same draws as "latent", which encodes the images instead); a member whose buffer holds
+    one random episode per env."""
+    cfgs = {sp: CFG.replace(kde_space=sp) for sp in ("state", "latent")}
+    trs = {sp: shared_make_train(c, env, 1) for sp, c in cfgs.items()}
+    tr = trs["state"]
+    hp = jax.tree.map(lambda x: jnp.asarray(x)[0], train.members_of(cfgs["state"], {})[1])
+    m = tr.init_member(jax.random.key(3))
+    s0 = jax.vmap(env.reset)(jax.random.split(jax.random.key(4), CFG.num_envs))
+    ro, _ = tr._rollout(m, jax.random.key(5), hp, s0, jnp.ones(CFG.num_envs, bool),
+                        jnp.ones(CFG.num_envs, bool))
+    m = tr._store(m, ro)
+    ks = jax.random.split(jax.random.key(6), 3)
+    got = {sp: float(jax.jit(lambda mm, h, k0, k1, k2, t=t: t.image_kl(mm, k0, k1, k2, h))(
+        m, hp, *ks)) for sp, t in trs.items()}
+    _, achieved_states = tr._recent(m, ks[0], CFG.kde_samples)
+    _, like = tr._recent(m, ks[1], CFG.kde_samples)
+    final_states = env.final_goal_samples(ks[2], CFG.kde_samples, like=like)
+    want = float(curr_lib.kde_kl(final_states, achieved_states, hp["kde_bandwidth"]))
+    assert np.isfinite(got["state"]) and np.isfinite(got["latent"])
+    np.testing.assert_allclose(got["state"], want, rtol=1e-4)
+    assert abs(got["latent"] - want) > 1e-3 * abs(want)
+
+
 # ---- validation ----------------------------------------------------------------------------------
 @pytest.mark.parametrize("field,value", [("goal_noise", 2.0), ("image_size", 20),
+                                         ("kde_space", "pixels"),
                                          ("landmarks", "replay"), ("vq_buffer_size", 5000),
                                          ("horizon", -1)])
 def test_bad_image_config_names_field_and_value(field, value):

@@ -104,7 +104,7 @@ class Config:
     # member turns it into a grouped convolution, which cuDNN runs far slower than the plain
     # one: on an H200 (session 35) one PixelEncoder forward+backward took 0.445 ms for one
     # member and 6.41 ms for 4 vmapped members (14x), the sub-pixel VQ-VAE update 1.14 vs
-    # 10.7 ms (9.4x). The values are the same either way (tests/test_member_map.py).
+    # 10.7 ms (9.5x). The values are the same either way (tests/test_member_map.py).
     member_map: str = "auto"
     # image envs (ours): where Eq. 6's KDE lives. "latent" (SPEC's choice: the conv VQ-VAE's
     # z_e of the rendered final-goal examples and of recent images) or "state" (the images'

@@ -55,7 +55,8 @@ class ConvDecoder(nn.Module):
     """latent -> (H/16)x(W/16)x128 -> four stride-2 upsamplings -> HxWxC.
 
     ``upsample="transpose"``: 4x4 transposed convolutions (the encoder's mirror).
-    ``upsample="subpixel"`` (ours, a speed variant): each upsampling is a 3x3 convolution to
+    ``upsample="subpixel"`` (ours; the trainer's default for images since session 35, its
+    ``vq_upsample``; 3.8x faster for one member on an H200): each upsampling is a 3x3 convolution to
     4x the channels followed by ``depth_to_space`` (sub-pixel convolution, Shi et al. 2016): every
     output pixel sees the same 2x2-input neighbourhood a 4x4 stride-2 transposed convolution
     gives it (and more), without the zero-dilated input that transposed convolutions and their

@@ -17,7 +17,8 @@ route to the goal) and the KL is read for several c, so one sees what KL "covers
 - ``trained``: the same after ``--train-steps`` VQ-VAE updates (batch ``--batch``) on images of
   the full-coverage set (a VQ-VAE that has seen the whole maze, as late in a run).
 
-Also, for reference, the KL on the underlying 6-d states and on x-y (what the state envs use).
+Also the KL on the flattened images (``pixels``), and on the underlying 6-d states and x-y
+(what the state envs use); ``kde_space`` offers latent, pixels and state to the trainer.
 CPU is enough (a few thousand images; the training is the slow part).
 """
 

@@ -107,12 +107,15 @@ class Config:
     # 10.7 ms (9.5x). The values are the same either way (tests/test_member_map.py).
     member_map: str = "auto"
     # image envs (ours): where Eq. 6's KDE lives. "latent" (SPEC's choice: the conv VQ-VAE's
-    # z_e of the rendered final-goal examples and of recent images) or "state" (the images'
-    # underlying 6-d states, as the state envs; privileged information, used by alpha only).
-    # benchmarks/results/kde_calibration_pointn_viz_cpu.md (session 35): on PointNMaze-Viz's
-    # ego-centric images the latent KL hardly moves with coverage (68 with the whole route
-    # covered, 82 with 3 of its 7 cells; bandwidth 0.1, an encoder trained 300 updates), where
-    # the state KL goes 32 -> 1035; with "state" use the state envs' beta -20, kappa 1.
+    # z_e of the rendered final-goal examples and of recent images), "pixels" (the flattened
+    # images) or "state" (the images' underlying 6-d states, as the state envs; privileged
+    # information, used by alpha only). Session 35's CPU calibration
+    # (benchmarks/results/kde_calibration_point*_viz_cpu.md): the latent KL hardly moves with
+    # coverage in either -Viz env (PointNMaze-Viz 68 with the whole route covered, 82 with 3 of
+    # its 7 cells; bandwidth 0.1, an encoder trained 300 updates); on PointSpiralMaze-Viz's
+    # top-down images the pixel KL at bandwidth 1.0 reads 1,704 covered (alpha 1 at the paper's
+    # -3 / 2e-3) and > 5e12 one cell short (alpha 0), on PointNMaze-Viz's ego view it does not
+    # separate; the state KL does in both (use the state envs' beta -20, kappa 1 with it).
     kde_space: str = "latent"
     # --- agent (traced)
     # SAC's temperature at initialisation (ours; traced since session 21, so held temperatures
@@ -451,7 +454,8 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(cfg.vq_upsample in ("subpixel", "transpose"), "vq_upsample",
          "must be 'subpixel' or 'transpose'")
     need(cfg.member_map in ("auto", "vmap", "map"), "member_map", "must be 'auto', 'vmap' or 'map'")
-    need(cfg.kde_space in ("latent", "state"), "kde_space", "must be 'latent' or 'state'")
+    need(cfg.kde_space in ("latent", "pixels", "state"), "kde_space",
+         "must be 'latent', 'pixels' or 'state'")
     need(cfg.matmul_precision in MATMUL_PRECISIONS, "matmul_precision",
          f"must be one of {sorted(MATMUL_PRECISIONS)}")
     need(cfg.activation_dtype in ACTIVATION_DTYPES, "activation_dtype",

@@ -48,7 +48,7 @@ FIELD_HELP = {
     "encoder_filters": "image envs: critic conv-encoder channels per layer",
     "encoder_strides": "image envs: critic conv-encoder strides, one per 3x3 layer",
     "vq_upsample": "image envs: conv VQ-VAE decoder upsampling, subpixel or transpose (ours)",
-    "kde_space": "image envs: Eq. 6's KDE on VQ latents (latent) or on the images' states (state; ours)",
+    "kde_space": "image envs: Eq. 6's KDE on VQ latents (latent), flat images (pixels) or the images' states (state; ours)",
     "member_map": "members in a chunk: auto (map for image envs, else vmap), vmap (batched), map (one after another; ours)",
     "landmark_candidates": "image envs and stored_landmarks: recent observations scanned per rebuild for landmarks",
     "hidden": "actor/critic hidden sizes, e.g. 256,256,256",

@@ -506,8 +506,8 @@ class Trainer:
         """Eq. 6's KL for image envs, one draw: ``kde_samples`` recent images against as many
         final-goal examples, whose states are other recent states moved into the success disc
         (``like=``, as the state path; no MJX reset and settle is traced). ``kde_space``
-        "latent": both rendered / taken as images and encoded (VQ z_e); "state": their
-        underlying states."""
+        "latent": both rendered / taken as images and encoded (VQ z_e); "pixels": the images
+        themselves, flattened; "state": their underlying states."""
         cfg, env = self.cfg, self.env
         achieved, achieved_states = self._recent(m, k_achieved, cfg.kde_samples)
         _, like = self._recent(m, k_like, cfg.kde_samples)
@@ -516,6 +516,10 @@ class Trainer:
             return self._goal_kl(final_states, achieved_states, final_states,
                                  hp["kde_bandwidth"], hp["alpha_per_goal"])
         final = env.render_state(final_states)
+        if cfg.kde_space == "pixels":
+            flat = lambda im: im.reshape(im.shape[0], -1).astype(jnp.float32)
+            return self._goal_kl(flat(final), flat(achieved), final_states,
+                                 hp["kde_bandwidth"], hp["alpha_per_goal"])
         return self._goal_kl(self._vq_latents(m.vq, final), self._vq_latents(m.vq, achieved),
                              final_states, hp["kde_bandwidth"], hp["alpha_per_goal"])
 

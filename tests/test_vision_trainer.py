@@ -257,10 +257,10 @@ def test_kde_on_vq_latents_is_finite_and_drops_when_achieved_covers_the_goal(tra
 
 
 def test_kde_space_state_reads_the_images_states_and_latent_their_encodings(env):
-    """``kde_space``: "state" computes Eq. 6's KL on the sampled images' underlying states (the
-    same draws as "latent", which encodes the images instead); a member whose buffer holds
-    one random episode per env."""
-    cfgs = {sp: CFG.replace(kde_space=sp) for sp in ("state", "latent")}
+    """``kde_space``: "state" computes Eq. 6's KL on the sampled images' underlying states,
+    "pixels" on the flattened images (the same draws as "latent", which encodes the images
+    instead); a member whose buffer holds one random episode per env."""
+    cfgs = {sp: CFG.replace(kde_space=sp) for sp in ("state", "latent", "pixels")}
     trs = {sp: shared_make_train(c, env, 1) for sp, c in cfgs.items()}
     tr = trs["state"]
     hp = jax.tree.map(lambda x: jnp.asarray(x)[0], train.members_of(cfgs["state"], {})[1])
@@ -276,14 +276,20 @@ def test_kde_space_state_reads_the_images_states_and_latent_their_encodings(env)
     _, like = tr._recent(m, ks[1], CFG.kde_samples)
     final_states = env.final_goal_samples(ks[2], CFG.kde_samples, like=like)
     want = float(curr_lib.kde_kl(final_states, achieved_states, hp["kde_bandwidth"]))
-    assert np.isfinite(got["state"]) and np.isfinite(got["latent"])
+    achieved_img, _ = tr._recent(m, ks[0], CFG.kde_samples)
+    flat = lambda im: np.asarray(im, np.float32).reshape(im.shape[0], -1)
+    want_px = float(curr_lib.kde_kl(flat(env.render_state(final_states)), flat(achieved_img),
+                                    hp["kde_bandwidth"]))
+    assert all(np.isfinite(v) for v in got.values())
     np.testing.assert_allclose(got["state"], want, rtol=1e-4)
+    np.testing.assert_allclose(got["pixels"], want_px, rtol=1e-4)
     assert abs(got["latent"] - want) > 1e-3 * abs(want)
+    assert abs(got["latent"] - want_px) > 1e-3 * abs(want_px)
 
 
 # ---- validation ----------------------------------------------------------------------------------
 @pytest.mark.parametrize("field,value", [("goal_noise", 2.0), ("image_size", 20),
-                                         ("kde_space", "pixels"),
+                                         ("kde_space", "raw"),
                                          ("landmarks", "replay"), ("vq_buffer_size", 5000),
                                          ("horizon", -1)])
 def test_bad_image_config_names_field_and_value(field, value):

@@ -55,9 +55,12 @@ def main(argv=None):
         cover_counts = [int(c) for c in args.cells.split(",") if c.strip()]
     except ValueError:
         raise ValueError(f"--cells: a comma list of integers, got {args.cells!r}") from None
-    for name in ("samples", "train_steps", "batch"):
-        if getattr(args, name) < (0 if name == "train_steps" else 1):
-            raise ValueError(f"--{name.replace('_', '-')}: must be positive, got {getattr(args, name)}")
+    for name in ("samples", "batch"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name}: must be positive, got {getattr(args, name)}")
+    if args.train_steps < 0:
+        raise ValueError(f"--train-steps: must be >= 0 (0: the untrained encoder only), "
+                         f"got {args.train_steps}")
     try:
         bandwidths = [float(b) for b in args.bandwidths.split(",") if b.strip()]
     except ValueError:
@@ -120,9 +123,9 @@ def main(argv=None):
         rows.append(dict(cells_covered=c, of=total, space=space, bandwidth=bw, kl=kl,
                          alpha=float(cur.mixture_alpha(jnp.float32(kl), args.beta, args.kappa))))
 
+    flat = lambda im: im.reshape(im.shape[0], -1).astype(jnp.float32)
     for c in counts:
         s = sets[c]
-        flat = lambda im: im.reshape(im.shape[0], -1).astype(jnp.float32)
         spaces = {"state": (s["goal"], s["q"]), "xy": (s["goal"][:, :2], s["q"][:, :2]),
                   "pixels": (flat(s["goal_img"]), flat(s["q_img"]))}
         for name, st in encoders.items():

@@ -11,7 +11,8 @@ all) at ~62 % of the kernel time and the agent's ``PixelEncoder`` at ~27 %.
 Pieces (each a ``lax.scan`` of ``--steps`` steps inside one jit, vmapped over ``--members``,
 median of ``--repeats`` timed calls after a warm-up; lower + compile timed apart):
   vq_<upsample>[_bf16]   ``VQVAE.update`` at batch ``--batch`` on random 64x64x3 uint8 images,
-                         decoder upsampling ``transpose`` (the trainer's) or ``subpixel``;
+                         decoder upsampling ``transpose`` (the trainer's until session 35)
+                         or ``subpixel`` (its ``vq_upsample`` default since);
                          ``_bf16``: traced under ``jax.default_matmul_precision("bfloat16")``
   enc[_bf16]             ``PixelEncoder`` (the -Viz presets' 32 filters, strides 2,2,2,1,
                          50 features) forward + backward of a scalar loss at batch ``--batch``,

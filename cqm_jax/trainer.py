@@ -515,12 +515,11 @@ class Trainer:
         if cfg.kde_space == "state":
             return self._goal_kl(final_states, achieved_states, final_states,
                                  hp["kde_bandwidth"], hp["alpha_per_goal"])
-        final = env.render_state(final_states)
         if cfg.kde_space == "pixels":
-            flat = lambda im: im.reshape(im.shape[0], -1).astype(jnp.float32)
-            return self._goal_kl(flat(final), flat(achieved), final_states,
-                                 hp["kde_bandwidth"], hp["alpha_per_goal"])
-        return self._goal_kl(self._vq_latents(m.vq, final), self._vq_latents(m.vq, achieved),
+            embed = lambda im: im.reshape(im.shape[0], -1).astype(jnp.float32)
+        else:
+            embed = lambda im: self._vq_latents(m.vq, im)
+        return self._goal_kl(embed(env.render_state(final_states)), embed(achieved),
                              final_states, hp["kde_bandwidth"], hp["alpha_per_goal"])
 
     def _goal_kl(self, final, achieved, final_states, bandwidth, per_goal):

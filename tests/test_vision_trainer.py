@@ -256,7 +256,7 @@ def test_kde_on_vq_latents_is_finite_and_drops_when_achieved_covers_the_goal(tra
     assert float(kl_cover) < float(kl_far)
 
 
-def test_kde_space_state_reads_the_images_states_and_latent_their_encodings(env):
+def test_kde_space_reads_the_images_states_pixels_or_encodings(env):
     """``kde_space``: "state" computes Eq. 6's KL on the sampled images' underlying states,
     "pixels" on the flattened images (the same draws as "latent", which encodes the images
     instead); a member whose buffer holds one random episode per env."""
@@ -272,11 +272,10 @@ def test_kde_space_state_reads_the_images_states_and_latent_their_encodings(env)
     ks = jax.random.split(jax.random.key(6), 3)
     got = {sp: float(jax.jit(lambda mm, h, k0, k1, k2, t=t: t.image_kl(mm, k0, k1, k2, h))(
         m, hp, *ks)) for sp, t in trs.items()}
-    _, achieved_states = tr._recent(m, ks[0], CFG.kde_samples)
+    achieved_img, achieved_states = tr._recent(m, ks[0], CFG.kde_samples)
     _, like = tr._recent(m, ks[1], CFG.kde_samples)
     final_states = env.final_goal_samples(ks[2], CFG.kde_samples, like=like)
     want = float(curr_lib.kde_kl(final_states, achieved_states, hp["kde_bandwidth"]))
-    achieved_img, _ = tr._recent(m, ks[0], CFG.kde_samples)
     flat = lambda im: np.asarray(im, np.float32).reshape(im.shape[0], -1)
     want_px = float(curr_lib.kde_kl(flat(env.render_state(final_states)), flat(achieved_img),
                                     hp["kde_bandwidth"]))

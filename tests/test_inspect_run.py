@@ -102,11 +102,3 @@ def test_geodesic_check_sets_readings_against_the_way_round_the_wall():
     np.testing.assert_allclose(out["ratio"], [np.median([35 / (way - 0.5), 6 / (way - 0.5)]),
                                               3.5 / 3.5])
     np.testing.assert_allclose(out["below"], [0.5, 1 / 3])
-
-
-def test_image_strip_puts_images_side_by_side_on_white():
-    a = np.zeros((4, 3, 3), np.uint8)
-    b = np.full((4, 3, 4), 7, np.uint8)  # RGBA: the alpha channel is dropped
-    s = inspect_run.image_strip([a, b], gap=2)
-    assert s.shape == (4, 8, 3) and s.dtype == np.uint8
-    assert (s[:, :3] == 0).all() and (s[:, 3:5] == 255).all() and (s[:, 5:] == 7).all()

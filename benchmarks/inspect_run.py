@@ -66,16 +66,6 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 
-def image_strip(images, gap: int = 2):
-    """(H, W * k + gap * (k - 1), 3) uint8: the images side by side on white."""
-    images = [np.asarray(im, np.uint8) for im in images]
-    h, w = images[0].shape[:2]
-    out = np.full((h, len(images) * (w + gap) - gap, 3), 255, np.uint8)
-    for j, im in enumerate(images):
-        out[:, j * (w + gap):j * (w + gap) + w] = im[..., :3]
-    return out
-
-
 def path_probes_xy(spec):
     """(P, 2) x-y of the cell centres along a shortest start -> first-goal path, the start
     cell left out, and (P,) their distance along the path."""
@@ -215,9 +205,6 @@ def recut_member(trainer, m, hp, key, cutoffs):
     return jax.lax.map(one, jnp.asarray(cutoffs, jnp.float32))
 
 
-N_PICK_IMAGES = 6  # image envs: the most-picked landmarks shown under each member's panel
-
-
 def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     """What Eq. 5 and the planner see for one member from a fresh start. State envs: on the
     graph of observations, to the first final goal, and TemporalDist(start -> probe) for the
@@ -267,17 +254,6 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     share = jnp.zeros(g.node_mask.shape[0]).at[jnp.maximum(idx, 0)].add(1.0) / n_picks
     plan = graph_lib.plan_path(graph, gstart, goal, dist, cfg.max_waypoints, hp["planning"],
                                hp["graph_hop_cost"])
-    images = {}
-    if trainer.image:
-        # the paper's Fig. 6 (right): the stored landmark images the plan goes through (start,
-        # waypoints, final goal) and those Eq. 5 picks most often, with their shares
-        safe = jnp.maximum(plan.node_idx, 0)
-        plan_img = jnp.where((plan.node_idx >= 0)[:, None, None, None], g.nodes[safe],
-                             s0.goal[None])
-        top_share, top_idx = jax.lax.top_k(share, N_PICK_IMAGES)
-        images = {"start_image": s0.obs, "goal_image": s0.goal, "plan_images": plan_img,
-                  "plan_is_node": plan.node_idx >= 0, "pick_images": g.nodes[top_idx], "pick_images_share": top_share,
-                  "pick_images_xy": env.xy(node_states[top_idx])}
     buf = m.buffer
     pair_d, moving_d, moving, pair_all, pair_xy = [], [], [], [], []
     for k in pair_ks(buf.obs.shape[1]):
@@ -313,8 +289,7 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
             "probe_d": probe_d, "probe_d_landmark_start": probe_d_q, "buffer_pair_d": pair_d,
             "buffer_pair_d_moving": moving_d, "buffer_pair_moving": moving,
             "buffer_pair_d_all": jnp.stack(pair_all), "buffer_pair_xy": jnp.stack(pair_xy),
-            "excursion_recent": excursion_recent, "excursion_random": excursion_random,
-            **images}
+            "excursion_recent": excursion_recent, "excursion_random": excursion_random}
 
 
 def main():
@@ -429,32 +404,7 @@ def main():
     n = len(labels)
     cols = min(n, 4)
     r = (n + cols - 1) // cols
-    # image envs: under the maze panels two strips per member (Fig. 6, right): the plan's
-    # stored landmark images from the start image to the final goal's, and the landmarks Eq. 5
-    # picks most often
-    strips = 2 * n if trainer.image else 0
-    fig = plt.figure(figsize=(4 * cols, 4 * r + 1.3 * strips))
-    grid = fig.add_gridspec(r + strips, cols, height_ratios=[4] * r + [1.3] * strips)
-    axes = [[fig.add_subplot(grid[a, b]) for b in range(cols)] for a in range(r)]
-    for i, lab in enumerate(labels):
-        if not trainer.image:
-            break
-        c = int(out["plan_count"][i])
-        tiles = [out["start_image"][i]] + list(out["plan_images"][i][:c])
-        names = ["start"] + ["node" if v else "goal" for v in out["plan_is_node"][i][:c]]
-        ax = fig.add_subplot(grid[r + 2 * i, :])
-        ax.imshow(image_strip(tiles))
-        ax.set_title(f"{lab}: plan to the final goal ({', '.join(names)})", fontsize=7)
-        ax.axis("off")
-        picked = out["pick_images_share"][i] > 0
-        share, pxy = out["pick_images_share"][i][picked], out["pick_images_xy"][i][picked]
-        ax = fig.add_subplot(grid[r + 2 * i + 1, :])
-        ax.axis("off")
-        if not picked.any():
-            continue
-        ax.imshow(image_strip(list(out["pick_images"][i][picked])))
-        ax.set_title(f"{lab}: most picked curriculum landmarks (share, x-y): " + "; ".join(
-            f"{v:.2f} ({x:.1f}, {y:.1f})" for v, (x, y) in zip(share, pxy)), fontsize=7)
+    fig, axes = plt.subplots(r, cols, figsize=(4 * cols, 4 * r), squeeze=False)
     for i, lab in enumerate(labels):
         ax = axes[i // cols][i % cols]
         draw_maze(ax, env.spec)

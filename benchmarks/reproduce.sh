@@ -13,8 +13,8 @@
 # (export-subst; the device calls extract one over the copied tree), else from git (session
 # 19: the device copy's .git read 9cac006 while the tree ran was 8db58a8, so the archive wins).
 # The run directory (checkpoints, TensorBoard) stays in /tmp; OUT gets log.txt (this script's
-# output, with the card), metrics.jsonl, config.json, summary.json, curves.png, diag.json,
-# diag.png, curves_redrawn.png: 8 files, the device tool's limit, so add nothing to OUT.
+# output, with the card), metrics.jsonl, config.json, summary.json, curves.png (-Viz presets:
+# curriculum_goals.png), diag.json, diag.png, curves_redrawn.png: 8 files, the device tool's limit, so add nothing to OUT.
 # Time: TIME_LIMIT_S is train's --time-limit (compile included; no chunk starts that would end
 # past it). After training, the inspection and the plots took 70 s on an H100 (session 6, 4
 # members; 69 s on an H200, session 34), so a 10-minute device call fits TIME_LIMIT_S <= 500
@@ -38,7 +38,13 @@ python3 -m cqm_jax.train --preset "$preset" --seeds "$seeds" --run-dir "$run" \
   --time-limit "$limit" --no-progress "$@" 2>&1 | grep --line-buffered -v "import warp\|import mujoco_warp" || rc=$?
 # the learning results reach OUT before the inspection (which compiles for about a minute on a
 # GPU), so a call cut during it still returns them
-for f in metrics.jsonl config.json summary.json curves.png; do
+# image presets: the trainer's curriculum_goals.png (paper Fig. 6, right) takes curves.png's
+# place (curves_redrawn.png draws the same curves from metrics.jsonl), so OUT stays at 8 files
+case "$preset" in
+  *-Viz) figs=curriculum_goals.png ;;
+  *) figs=curves.png ;;
+esac
+for f in metrics.jsonl config.json summary.json $figs; do
   [ -f "$run/$f" ] && cp "$run/$f" "$out/"
 done
 if [ "$rc" != 0 ]; then echo "training exited with $rc; what it wrote is in $out" >&2; exit "$rc"; fi

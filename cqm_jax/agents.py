@@ -209,9 +209,21 @@ class Agent:
             return x
         return self.critic.apply(critic_params, x, method=EncodedTwinCritic.encode)
 
-    def _actor_in(self, critic_params, x):
-        """What the actor reads: the observation, or the critic's features detached."""
-        return jax.lax.stop_gradient(self.encode(critic_params, x)) if self.is_image else x
+    def encode_pair(self, critic_params, x, y):
+        """``(encode(x), encode(y))`` through one encoder call on the two stacked when their
+        shapes agree (images: one conv pass over 2B images launches half the kernels of two
+        passes over B; each image's features are its own either way)."""
+        if not self.is_image or x.shape != y.shape:
+            return self.encode(critic_params, x), self.encode(critic_params, y)
+        f = self.encode(critic_params, jnp.stack([x, y]))
+        return f[0], f[1]
+
+    def _actor_in(self, critic_params, x, y):
+        """What the actor reads of an (observation, goal) pair: themselves, or the critic's
+        features detached."""
+        if not self.is_image:
+            return x, y
+        return jax.lax.stop_gradient(self.encode_pair(critic_params, x, y))
 
     def _q(self, critic_params, feat_o, feat_g, a):
         """Twin Q (2, ...) on critic features (for vectors: on the normalised observations)."""
@@ -326,7 +338,7 @@ class Agent:
         """
         check_agent_hparams(self.kind, hparams)
         o, g = self.normalise_obs(state.norm, obs), self.normalise_obs(state.norm, goal)
-        o, g = self._actor_in(state.critic_params, o), self._actor_in(state.critic_params, g)
+        o, g = self._actor_in(state.critic_params, o, g)
         if not explore:
             a = self.policy_unit(state.actor_params, o, g)
         elif self.kind == "sac":
@@ -342,16 +354,15 @@ class Agent:
 
     def critic_target(self, state: AgentState, next_o, g, reward, key, hparams):
         """TD target y (B,) for the agent's critic, inputs normalised, clipped to [q_min, 0]."""
-        ft_o = self.encode(state.target_critic_params, next_o)
-        ft_g = self.encode(state.target_critic_params, g)
+        ft_o, ft_g = self.encode_pair(state.target_critic_params, next_o, g)
         if self.kind == "td3":
             a_next = self._smoothed_target_action(state.target_actor_params, ft_o, ft_g, key,
                                                   hparams)
             bonus = 0.0
         else:
             a_next, logp = self.actor.apply(
-                state.actor_params, self._actor_in(state.critic_params, next_o),
-                self._actor_in(state.critic_params, g)).sample_and_log_prob(seed=key)
+                state.actor_params, *self._actor_in(state.critic_params, next_o, g)
+            ).sample_and_log_prob(seed=key)
             bonus = -jnp.exp(state.log_alpha) * logp
         q_next = jnp.min(self._q(state.target_critic_params, ft_o, ft_g, a_next), 0)
         return self._reach_y(reward, q_next + bonus, hparams["agent_reach_terminal"])
@@ -360,9 +371,9 @@ class Agent:
         """TD target (B,) for the graph critic: the target actor's action, no entropy term."""
         tc, tg = state.target_critic_params, state.target_graph_params
         # the target actor reads the target agent critic's features; Q the target graph critic's
-        a_next = self._smoothed_target_action(state.target_actor_params, self.encode(tc, next_o),
-                                              self.encode(tc, g), key, hparams)
-        q_next = jnp.min(self._q(tg, self.encode(tg, next_o), self.encode(tg, g), a_next), 0)
+        a_next = self._smoothed_target_action(state.target_actor_params,
+                                              *self.encode_pair(tc, next_o, g), key, hparams)
+        q_next = jnp.min(self._q(tg, *self.encode_pair(tg, next_o, g), a_next), 0)
         return self._reach_y(reward, q_next, hparams["graph_reach_terminal"])
 
     def _reach_y(self, reward, v_next, terminal):
@@ -378,7 +389,7 @@ class Agent:
 
     def actor_loss(self, actor_params, critic_params, log_alpha, o, g, key, hparams):
         """(L_pi, log pi (B,) or zeros) per the module docstring; inputs normalised."""
-        o, g = self._actor_in(critic_params, o), self._actor_in(critic_params, g)
+        o, g = self._actor_in(critic_params, o, g)
         if self.kind == "td3":
             a = self._unit(self.actor.apply(actor_params, o, g))
             q1 = self._q1(critic_params, o, g, a)
@@ -416,7 +427,7 @@ class Agent:
     def _critic_step(self, params, opt_state, o, g, a, y, lr):
         """One Adam step of a twin critic on the TD loss sum_i mean_B (Q_i(o, g, a) - y)^2."""
         def loss(p):
-            q = self._q(p, self.encode(p, o), self.encode(p, g), a)
+            q = self._q(p, *self.encode_pair(p, o, g), a)
             return _twin_mse(q, y), q
 
         (value, q), grads = jax.value_and_grad(loss, has_aux=True)(params)

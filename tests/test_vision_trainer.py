@@ -185,6 +185,30 @@ def test_image_update_trains_critic_encoders_actor_reads_detached(image_agent, e
     assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in jax.tree.leaves(enc(g)))
 
 
+def test_update_encodes_each_observation_goal_pair_in_one_pass(image_agent, monkeypatch):
+    # every encoder pass of a TD3 update takes an (observation, goal) pair stacked: the agent
+    # critic's TD target and step, the actor, the graph target's two critics and its step
+    agent, st = image_agent
+    from cqm_jax import networks
+    from cqm_jax.baseline import default_baseline_hparams
+    from cqm_jax.buffer import Batch
+    k = jax.random.split(jax.random.key(4), 5)
+    img = lambda kk: jax.random.randint(kk, (8,) + IMG, 0, 256).astype(jnp.uint8)
+    batch = Batch(obs=img(k[0]), action=jnp.zeros((8, 2)), next_obs=img(k[1]), goal=img(k[2]),
+                  reward=-jnp.ones(8))
+    o, g = agent.normalise_obs(st.norm, batch.obs), agent.normalise_obs(st.norm, batch.goal)
+    pair = agent.encode_pair(st.critic_params, o, g)
+    for f, x in zip(pair, (o, g)):
+        np.testing.assert_allclose(f, agent.encode(st.critic_params, x), rtol=1e-5, atol=1e-6)
+    shapes, encode = [], networks.EncodedTwinCritic.encode
+    monkeypatch.setattr(networks.EncodedTwinCritic, "encode",
+                        lambda self, x: shapes.append(x.shape) or encode(self, x))
+    hp = default_baseline_hparams("td3")
+    jax.make_jaxpr(lambda s: agent.update(s, batch, batch, k[3], hp, jnp.int32(0),
+                                          static_actor=True))(st)
+    assert shapes == [(2, 8) + IMG] * 6, shapes
+
+
 # ---- landmarks and KDE ---------------------------------------------------------------------------
 def test_landmark_of_each_code_is_a_real_observation_that_quantises_to_it(trainer):
     # candidates: plain-coloured images (an untrained encoder spreads them over several codes),

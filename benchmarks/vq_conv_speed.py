@@ -17,6 +17,13 @@ median of ``--repeats`` timed calls after a warm-up; lower + compile timed apart
   enc[_bf16]             ``PixelEncoder`` (the -Viz presets' 32 filters, strides 2,2,2,1,
                          50 features) forward + backward of a scalar loss at batch ``--batch``,
                          with an Adam step
+  agent[_unpaired]       one TD3 ``Agent.update`` of the -Viz presets' image agent (3 x 256
+                         heads, the encoder above), agent and graph batches of ``--batch``,
+                         the actor every 2nd step as the trainer schedules it; ``agent``
+                         (``fuse_critics`` on, the GPU default since session 36) stacks each
+                         (observation, goal) pair into one encoder call (``encode_pair``),
+                         ``_unpaired`` (off, the CPU default and the code before) encodes
+                         them one by one: 6 against 12 encoder calls an update
 Prints a table (ms per step of all members together, and per member) and writes the JSON with
 ``--out`` (a Markdown table beside it).
 """
@@ -31,7 +38,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from benchmarks.component_speed import _time as time_piece  # noqa: E402
 from benchmarks.results_io import save_results  # noqa: E402
 
-PIECES = ("vq_transpose", "vq_subpixel", "vq_transpose_bf16", "vq_subpixel_bf16", "enc", "enc_bf16")
+PIECES = ("vq_transpose", "vq_subpixel", "vq_transpose_bf16", "vq_subpixel_bf16", "enc", "enc_bf16",
+          "agent", "agent_unpaired")
 
 
 def build(piece: str, members: int, batch: int, steps: int, image: int):
@@ -40,10 +48,14 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
     import jax.numpy as jnp
     import optax
 
+    from cqm_jax.agents import make_agent
+    from cqm_jax.baseline import default_baseline_hparams
+    from cqm_jax.buffer import Batch
     from cqm_jax.networks import PixelEncoder
     from cqm_jax.vqvae import make_vqvae
 
     shape = (image, image, 3)
+
     keys = jax.random.split(jax.random.key(0), members)
     imgs = jax.random.randint(jax.random.key(1), (members, 4 * batch) + shape, 0, 256
                               ).astype(jnp.uint8)
@@ -61,6 +73,24 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
             def step(s, kk):
                 s, m = vq.update(s, batch_of(pool, kk), 3e-4)
                 return s, m["loss"]
+            return jax.lax.scan(step, s, jax.random.split(k, steps))
+    elif piece.startswith("agent"):
+        agent = make_agent("td3", image * image * 3, 2, [-1.0, -1.0], [1.0, 1.0],
+                           image_shape=shape, fuse_critics=piece == "agent")
+        state = jax.vmap(agent.init)(keys)
+        hp = default_baseline_hparams("td3")
+
+        def one(s, pool, k):
+            def batch_at(kk):
+                k1, k2, k3 = jax.random.split(kk, 3)
+                return Batch(obs=batch_of(pool, k1), action=jnp.zeros((batch, 2)),
+                             next_obs=batch_of(pool, k2), goal=batch_of(pool, k3),
+                             reward=-jnp.ones(batch))
+
+            def step(s, kk):
+                k1, k2, k3 = jax.random.split(kk, 3)
+                s, m = agent.update(s, batch_at(k1), batch_at(k2), k3, hp)
+                return s, m["critic_loss"]
             return jax.lax.scan(step, s, jax.random.split(k, steps))
     else:
         enc = PixelEncoder(50, 32, (2, 2, 2, 1))

@@ -185,7 +185,8 @@ class Agent:
     image_shape: tuple | None = None  # (H, W, C) for image observations, None for vectors
     features: int = 0  # encoder features per critic (image observations)
     # vectors: run the agent critic's and the graph critic's TD steps (and their target Qs) as
-    # one vmap over the two stacked critics (half the matmul launches; the same updates)
+    # one vmap over the two stacked critics (half the matmul launches; the same updates);
+    # images: each (observation, goal) pair through an encoder in one call (`encode_pair`)
     fuse_critics: bool = True
 
     @property
@@ -210,10 +211,12 @@ class Agent:
         return self.critic.apply(critic_params, x, method=EncodedTwinCritic.encode)
 
     def encode_pair(self, critic_params, x, y):
-        """``(encode(x), encode(y))`` through one encoder call on the two stacked when their
-        shapes agree (images: one conv pass over 2B images launches half the kernels of two
-        passes over B; each image's features are its own either way)."""
-        if not self.is_image or x.shape != y.shape:
+        """``(encode(x), encode(y))``; images with ``fuse_critics``: one encoder call on the two
+        stacked when their shapes agree (one conv pass over 2B images launches half the kernels
+        of two passes over B; each image's features are its own either way). On this 2-core
+        CPU the stacked call was slower (a TD3 update of the -Viz agent at batch 128: 1.1-1.3 s
+        against 0.72-0.83 s; equal at batch 8), hence off there by default."""
+        if not self.is_image or not self.fuse_critics or x.shape != y.shape:
             return self.encode(critic_params, x), self.encode(critic_params, y)
         f = self.encode(critic_params, jnp.stack([x, y]))
         return f[0], f[1]
@@ -607,10 +610,11 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
 
     ``image_shape`` (H, W, C): observations are uint8 images of that shape (``obs_size`` must be
     their product); the critics get `PixelEncoder`s (``encoder_*``), see the module docstring.
-    ``fuse_critics`` (vectors only): the agent and graph critics' TD steps run as one vmap over
-    the stacked pair (same updates, a third fewer matmuls); False runs them one after the
-    other; None (default) fuses unless the default JAX backend is the CPU (there the batched
-    matmuls were slower). ``activation_dtype`` ("float32" or "bfloat16"): the computation dtype
+    ``fuse_critics``: for vectors the agent and graph critics' TD steps run as one vmap over
+    the stacked pair (same updates, a third fewer matmuls), for images each (observation,
+    goal) pair goes through an encoder in one call (`encode_pair`); False runs them one after
+    the other; None (default) fuses unless the default JAX backend is the CPU (there the
+    batched matmuls and the stacked convolutions were slower). ``activation_dtype`` ("float32" or "bfloat16"): the computation dtype
     of the actor's and critics' hidden layers (``networks.MLP``); parameters, optimiser state,
     output layers, losses and TD targets stay float32.
 

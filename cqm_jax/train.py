@@ -72,7 +72,7 @@ FIELD_HELP = {
     "vq_batch_size": "VQ-VAE minibatch", "vq_updates_per_step": "VQ-VAE steps per env step",
     "vq_lr": "VQ-VAE learning rate",
     "update_schedule": "unrolled (actor step fixed at trace time) or cond (lax.cond per update)",
-    "fuse_critics": "state envs: agent + graph critic TD steps as one vmap (same updates): auto (GPU on, CPU off), on, off",
+    "fuse_critics": "agent + graph critic TD steps as one vmap (state envs), (obs, goal) pairs through one encoder call (image envs); same updates: auto (GPU on, CPU off), on, off",
     "matmul_precision": "networks' matmuls/convs: default (JAX's), bf16 (bf16 in, f32 accumulate), tf32 (GPU only), f32 (true float32); ours",
     "activation_dtype": "actor/critic hidden layers after the first: float32, or bfloat16 (params, Adam, first/output layers, losses stay float32); ours",
     "max_nodes": "landmark graph capacity (paper 300)",

@@ -185,10 +185,14 @@ def test_image_update_trains_critic_encoders_actor_reads_detached(image_agent, e
     assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in jax.tree.leaves(enc(g)))
 
 
-def test_update_encodes_each_observation_goal_pair_in_one_pass(image_agent, monkeypatch):
-    # every encoder pass of a TD3 update takes an (observation, goal) pair stacked: the agent
-    # critic's TD target and step, the actor, the graph target's two critics and its step
+@pytest.mark.parametrize("fuse", [True, False])
+def test_update_encodes_each_observation_goal_pair_in_one_pass(image_agent, monkeypatch, fuse):
+    # fuse_critics on (GPUs by default): every encoder pass of a TD3 update takes an
+    # (observation, goal) pair stacked: the agent critic's TD target and step, the actor, the
+    # graph target's two critics and its step; off (CPUs): the 12 passes one by one
+    import dataclasses
     agent, st = image_agent
+    agent = dataclasses.replace(agent, fuse_critics=fuse)
     from cqm_jax import networks
     from cqm_jax.baseline import default_baseline_hparams
     from cqm_jax.buffer import Batch
@@ -206,7 +210,7 @@ def test_update_encodes_each_observation_goal_pair_in_one_pass(image_agent, monk
     hp = default_baseline_hparams("td3")
     jax.make_jaxpr(lambda s: agent.update(s, batch, batch, k[3], hp, jnp.int32(0),
                                           static_actor=True))(st)
-    assert shapes == [(2, 8) + IMG] * 6, shapes
+    assert shapes == ([(2, 8) + IMG] * 6 if fuse else [(8,) + IMG] * 12), shapes
 
 
 # ---- landmarks and KDE ---------------------------------------------------------------------------

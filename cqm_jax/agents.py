@@ -214,8 +214,9 @@ class Agent:
         """``(encode(x), encode(y))``; images with ``fuse_critics``: one encoder call on the two
         stacked when their shapes agree (one conv pass over 2B images launches half the kernels
         of two passes over B; each image's features are its own either way). On this 2-core
-        CPU the stacked call was slower (a TD3 update of the -Viz agent at batch 128: 1.1-1.3 s
-        against 0.72-0.83 s; equal at batch 8), hence off there by default."""
+        CPU the stacked calls were slower (a TD3 update of the -Viz agent at batch 128, in a
+        scan: 15.1-16.1 s against 9.9-10.1 s, ``benchmarks/results/agent_pair_speed_cpu.md``),
+        hence off there by default."""
         if not self.is_image or not self.fuse_critics or x.shape != y.shape:
             return self.encode(critic_params, x), self.encode(critic_params, y)
         f = self.encode(critic_params, jnp.stack([x, y]))

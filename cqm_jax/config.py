@@ -74,8 +74,8 @@ class Config:
     # updates, a third fewer matmul launches); image envs: each (observation, goal) pair through
     # an encoder in one call (6 encoder calls a TD3 update instead of 12; session 36). "auto":
     # on for GPUs, off on CPUs (there the batched matmuls were slower: 61 vs 48 ms per
-    # PointNMaze update on 2 cores; the stacked convolutions 1.1-1.3 s vs 0.72-0.83 s per -Viz
-    # update at batch 128); "on" | "off"
+    # PointNMaze update on 2 cores; stacked, a -Viz update at batch 128 took 15.1-16.1 s against
+    # 9.9-10.1 s, benchmarks/results/agent_pair_speed_cpu.md); "on" | "off"
     fuse_critics: str = "auto"
     # matmul and conv precision of every network inside the trainer (ours; static). "default":
     # JAX's choice; "bf16": bfloat16 inputs with float32 accumulation (XLA's BF16_BF16_F32 dot

@@ -14,7 +14,8 @@
 # 19: the device copy's .git read 9cac006 while the tree ran was 8db58a8, so the archive wins).
 # The run directory (checkpoints, TensorBoard) stays in /tmp; OUT gets log.txt (this script's
 # output, with the card), metrics.jsonl, config.json, summary.json, curves.png (-Viz presets:
-# curriculum_goals.png), diag.json, diag.png, curves_redrawn.png: 8 files, the device tool's limit, so add nothing to OUT.
+# curriculum_goals.png), diag.json, diag.png, curves_redrawn.png: 8 files, the device tool's
+# limit, so add nothing to OUT.
 # Time: TIME_LIMIT_S is train's --time-limit (compile included; no chunk starts that would end
 # past it). After training, the inspection and the plots took 70 s on an H100 (session 6, 4
 # members; 69 s on an H200, session 34), so a 10-minute device call fits TIME_LIMIT_S <= 500

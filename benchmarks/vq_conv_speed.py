@@ -55,7 +55,6 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
     from cqm_jax.vqvae import make_vqvae
 
     shape = (image, image, 3)
-
     keys = jax.random.split(jax.random.key(0), members)
     imgs = jax.random.randint(jax.random.key(1), (members, 4 * batch) + shape, 0, 256
                               ).astype(jnp.uint8)
@@ -69,43 +68,40 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
                         upsample=upsample)
         state = jax.vmap(vq.init)(keys)
 
-        def one(s, pool, k):
-            def step(s, kk):
-                s, m = vq.update(s, batch_of(pool, kk), 3e-4)
-                return s, m["loss"]
-            return jax.lax.scan(step, s, jax.random.split(k, steps))
+        def step(s, pool, kk):
+            s, m = vq.update(s, batch_of(pool, kk), 3e-4)
+            return s, m["loss"]
     elif piece.startswith("agent"):
         agent = make_agent("td3", image * image * 3, 2, [-1.0, -1.0], [1.0, 1.0],
                            image_shape=shape, fuse_critics=piece == "agent")
         state = jax.vmap(agent.init)(keys)
         hp = default_baseline_hparams("td3")
 
-        def one(s, pool, k):
-            def batch_at(kk):
-                k1, k2, k3 = jax.random.split(kk, 3)
-                return Batch(obs=batch_of(pool, k1), action=jnp.zeros((batch, 2)),
-                             next_obs=batch_of(pool, k2), goal=batch_of(pool, k3),
-                             reward=-jnp.ones(batch))
+        def batch_at(pool, kk):
+            k1, k2, k3 = jax.random.split(kk, 3)
+            return Batch(obs=batch_of(pool, k1), action=jnp.zeros((batch, 2)),
+                         next_obs=batch_of(pool, k2), goal=batch_of(pool, k3),
+                         reward=-jnp.ones(batch))
 
-            def step(s, kk):
-                k1, k2, k3 = jax.random.split(kk, 3)
-                s, m = agent.update(s, batch_at(k1), batch_at(k2), k3, hp)
-                return s, m["critic_loss"]
-            return jax.lax.scan(step, s, jax.random.split(k, steps))
+        def step(s, pool, kk):
+            k1, k2, k3 = jax.random.split(kk, 3)
+            s, m = agent.update(s, batch_at(pool, k1), batch_at(pool, k2), k3, hp)
+            return s, m["critic_loss"]
     else:
         enc = PixelEncoder(50, 32, (2, 2, 2, 1))
         opt = optax.adam(3e-4)
         params = jax.vmap(lambda k: enc.init(k, jnp.zeros((1,) + shape, jnp.uint8)))(keys)
         state = (params, jax.vmap(opt.init)(params))
 
-        def one(s, pool, k):
-            def step(s, kk):
-                p, o = s
-                x = batch_of(pool, kk)
-                loss, g = jax.value_and_grad(lambda q: jnp.mean(enc.apply(q, x) ** 2))(p)
-                u, o = opt.update(g, o, p)
-                return (optax.apply_updates(p, u), o), loss
-            return jax.lax.scan(step, s, jax.random.split(k, steps))
+        def step(s, pool, kk):
+            p, o = s
+            x = batch_of(pool, kk)
+            loss, g = jax.value_and_grad(lambda q: jnp.mean(enc.apply(q, x) ** 2))(p)
+            u, o = opt.update(g, o, p)
+            return (optax.apply_updates(p, u), o), loss
+
+    def one(s, pool, k):  # one member: ``steps`` steps of the piece in a scan
+        return jax.lax.scan(lambda c, kk: step(c, pool, kk), s, jax.random.split(k, steps))
 
     precision = "bfloat16" if piece.endswith("_bf16") else None
 

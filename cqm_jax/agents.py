@@ -615,9 +615,10 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
     the stacked pair (same updates, a third fewer matmuls), for images each (observation,
     goal) pair goes through an encoder in one call (`encode_pair`); False runs them one after
     the other; None (default) fuses unless the default JAX backend is the CPU (there the
-    batched matmuls and the stacked convolutions were slower). ``activation_dtype`` ("float32" or "bfloat16"): the computation dtype
-    of the actor's and critics' hidden layers (``networks.MLP``); parameters, optimiser state,
-    output layers, losses and TD targets stay float32.
+    batched matmuls and the stacked convolutions were slower). ``activation_dtype``
+    ("float32" or "bfloat16"): the computation dtype of the actor's and critics' hidden layers
+    (``networks.MLP``); parameters, optimiser state, output layers, losses and TD targets stay
+    float32.
 
     Raises ValueError naming the field for an unknown kind or a bad size, bound or interval.
     """

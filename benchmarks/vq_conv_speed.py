@@ -24,6 +24,9 @@ median of ``--repeats`` timed calls after a warm-up; lower + compile timed apart
                          (observation, goal) pair into one encoder call (``encode_pair``),
                          ``_unpaired`` (off, the CPU default and the code before) encodes
                          them one by one: 6 against 12 encoder calls an update
+  *_bf16conv             the piece with ``conv_dtype`` bfloat16 (the trainer's option since
+                         session 37: every convolution computes in bfloat16, parameters and
+                         the Dense layers float32); ``agent_bf16conv`` stacks pairs as ``agent``
 Prints a table (ms per step of all members together, and per member) and writes the JSON with
 ``--out`` (a Markdown table beside it).
 """
@@ -39,7 +42,7 @@ from benchmarks.component_speed import _time as time_piece  # noqa: E402
 from benchmarks.results_io import save_results  # noqa: E402
 
 PIECES = ("vq_transpose", "vq_subpixel", "vq_transpose_bf16", "vq_subpixel_bf16", "enc", "enc_bf16",
-          "agent", "agent_unpaired")
+          "agent", "agent_unpaired", "vq_subpixel_bf16conv", "enc_bf16conv", "agent_bf16conv")
 
 
 def build(piece: str, members: int, batch: int, steps: int, image: int):
@@ -55,6 +58,7 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
     from cqm_jax.vqvae import make_vqvae
 
     shape = (image, image, 3)
+    conv_dtype = "bfloat16" if piece.endswith("_bf16conv") else "float32"
     keys = jax.random.split(jax.random.key(0), members)
     imgs = jax.random.randint(jax.random.key(1), (members, 4 * batch) + shape, 0, 256
                               ).astype(jnp.uint8)
@@ -65,7 +69,7 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
     if piece.startswith("vq_"):
         upsample = piece.split("_")[1]
         vq = make_vqvae(image * image * 3, 128, 32, encoder="conv", image_shape=shape,
-                        upsample=upsample)
+                        upsample=upsample, conv_dtype=conv_dtype)
         state = jax.vmap(vq.init)(keys)
 
         def step(s, pool, kk):
@@ -73,7 +77,8 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
             return s, m["loss"]
     elif piece.startswith("agent"):
         agent = make_agent("td3", image * image * 3, 2, [-1.0, -1.0], [1.0, 1.0],
-                           image_shape=shape, fuse_critics=piece == "agent")
+                           image_shape=shape, fuse_critics=piece != "agent_unpaired",
+                           conv_dtype=conv_dtype)
         state = jax.vmap(agent.init)(keys)
         hp = default_baseline_hparams("td3")
 
@@ -88,7 +93,7 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
             s, m = agent.update(s, batch_at(pool, k1), batch_at(pool, k2), k3, hp)
             return s, m["critic_loss"]
     else:
-        enc = PixelEncoder(50, 32, (2, 2, 2, 1))
+        enc = PixelEncoder(50, 32, (2, 2, 2, 1), jnp.dtype(conv_dtype))
         opt = optax.adam(3e-4)
         params = jax.vmap(lambda k: enc.init(k, jnp.zeros((1,) + shape, jnp.uint8)))(keys)
         state = (params, jax.vmap(opt.init)(params))

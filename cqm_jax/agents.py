@@ -606,7 +606,8 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                normalize_obs: bool = True, image_shape: Sequence[int] | None = None,
                encoder_features: int = 50, encoder_filters: int = 32,
                encoder_strides: Sequence[int] = (2, 2, 2, 1),
-               fuse_critics: bool | None = None, activation_dtype: str = "float32") -> Agent:
+               fuse_critics: bool | None = None, activation_dtype: str = "float32",
+               conv_dtype: str = "float32") -> Agent:
     """Build a TD3 or SAC agent; actor and critics share `hidden` (paper: 3 x 256).
 
     ``image_shape`` (H, W, C): observations are uint8 images of that shape (``obs_size`` must be
@@ -618,7 +619,8 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
     batched matmuls and the stacked convolutions were slower). ``activation_dtype``
     ("float32" or "bfloat16"): the computation dtype of the actor's and critics' hidden layers
     (``networks.MLP``); parameters, optimiser state, output layers, losses and TD targets stay
-    float32.
+    float32. ``conv_dtype`` (the same names; images only): the computation dtype of the
+    critic encoders' convolutions (``networks.PixelEncoder``).
 
     Raises ValueError naming the field for an unknown kind or a bad size, bound or interval.
     """
@@ -644,6 +646,9 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
     if activation_dtype not in ACTIVATION_DTYPES:
         raise ValueError(f"activation_dtype must be one of {sorted(ACTIVATION_DTYPES)}, got "
                          f"{activation_dtype!r}")
+    if conv_dtype not in ACTIVATION_DTYPES:
+        raise ValueError(f"conv_dtype must be one of {sorted(ACTIVATION_DTYPES)}, got "
+                         f"{conv_dtype!r}")
     dtype = jnp.dtype(activation_dtype)
     if kind == "td3":
         actor = DeterministicActor(hidden, tuple(low.tolist()), tuple(high.tolist()), dtype)
@@ -662,7 +667,8 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if not strides or any(not isinstance(v, int) or v <= 0 for v in strides):
             raise ValueError(f"encoder_strides must be positive ints, got {strides!r}")
-        critic = EncodedTwinCritic(hidden, encoder_features, encoder_filters, strides, dtype)
+        critic = EncodedTwinCritic(hidden, encoder_features, encoder_filters, strides, dtype,
+                                   jnp.dtype(conv_dtype))
         features, normalize_obs = encoder_features, False
     return Agent(kind=kind, obs_size=obs_size, action_size=action_size, action_low=low,
                  action_high=high, hidden=hidden, gamma=float(gamma), actor_every=actor_every,

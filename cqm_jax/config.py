@@ -92,6 +92,12 @@ class Config:
     # (XLA cost analysis, benchmarks/update_cost.py), so at 16 members it is bound by memory
     # bandwidth, and bfloat16 activations halve the largest tensors it moves.
     activation_dtype: str = "float32"
+    # image envs (ours; static): the computation dtype of every convolution, the critics'
+    # encoders' and the conv VQ-VAE's: "float32" or "bfloat16" (parameters, Adam, the Dense
+    # layers after and before the convs, the codebook, losses and targets stay float32). Why:
+    # a -Viz trainer step is bound by its two conv updates (H100, session 37: 2.25 ms the
+    # agent's, 1.15 ms the VQ-VAE's, 3.40 ms an env step), and they run float32 / TF32 kernels.
+    conv_dtype: str = "float32"
     # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)
     encoder_features: int = 50
     encoder_filters: int = 32
@@ -463,6 +469,10 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
          f"must be one of {sorted(MATMUL_PRECISIONS)}")
     need(cfg.activation_dtype in ACTIVATION_DTYPES, "activation_dtype",
          "must be " + " or ".join(repr(d) for d in ACTIVATION_DTYPES))
+    need(cfg.conv_dtype in ACTIVATION_DTYPES, "conv_dtype",
+         "must be " + " or ".join(repr(d) for d in ACTIVATION_DTYPES))
+    need(cfg.conv_dtype == "float32" or is_image_env(cfg.env), "conv_dtype",
+         f"only image envs (-Viz) have convolutions; env {cfg.env!r} has none")
     if cfg.matmul_precision == "tf32":
         import jax  # only the backend's name: nothing is traced
         need(jax.default_backend() != "cpu", "matmul_precision",

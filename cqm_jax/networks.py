@@ -177,18 +177,24 @@ class TanhGaussianActor(nn.Module):
 
 
 class PixelEncoder(nn.Module):
-    """DrQ / SAC-AE style conv encoder: (..., H, W, C) uint8 -> (..., features) in [-1, 1]."""
+    """DrQ / SAC-AE style conv encoder: (..., H, W, C) uint8 -> (..., features) in [-1, 1].
+
+    ``conv_dtype``: the convolutions' computation dtype (bfloat16: inputs, kernels and
+    activations of the conv layers in bfloat16; parameters stay float32, and the flatten, the
+    Dense, LayerNorm and tanh run in float32 on the convs' output cast back)."""
 
     features: int = 50
     filters: int = 32
     strides: Sequence[int] = (2, 2, 2, 1)
+    conv_dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, images):
-        x = images.astype(jnp.float32) / 255.0 - 0.5
+        x = (images.astype(jnp.float32) / 255.0 - 0.5).astype(self.conv_dtype)
         for s in self.strides:
-            x = nn.relu(nn.Conv(self.filters, (3, 3), strides=(s, s), padding="SAME")(x))
-        x = x.reshape(x.shape[:-3] + (-1,))
+            x = nn.relu(nn.Conv(self.filters, (3, 3), strides=(s, s), padding="SAME",
+                                dtype=self.conv_dtype)(x))
+        x = x.astype(jnp.float32).reshape(x.shape[:-3] + (-1,))
         return jnp.tanh(nn.LayerNorm()(nn.Dense(self.features)(x)))
 
 
@@ -199,10 +205,12 @@ class EncodedTwinCritic(nn.Module):
     features: int = 50
     filters: int = 32
     strides: Sequence[int] = (2, 2, 2, 1)
-    dtype: Any = jnp.float32  # the Q heads' hidden layers; the conv encoder stays float32
+    dtype: Any = jnp.float32  # the Q heads' hidden layers
+    conv_dtype: Any = jnp.float32  # the encoder's convolutions (PixelEncoder)
 
     def setup(self):
-        self.encoder = PixelEncoder(self.features, self.filters, tuple(self.strides))
+        self.encoder = PixelEncoder(self.features, self.filters, tuple(self.strides),
+                                    self.conv_dtype)
         self.heads = TwinCritic(tuple(self.hidden), self.dtype)
 
     def encode(self, images):

@@ -811,12 +811,12 @@ def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:
                        encoder_filters=cfg.encoder_filters,
                        encoder_strides=tuple(cfg.encoder_strides),
                        fuse_critics={"on": True, "off": False}.get(cfg.fuse_critics),
-                       activation_dtype=cfg.activation_dtype)
+                       activation_dtype=cfg.activation_dtype, conv_dtype=cfg.conv_dtype)
     if image:
         buffer = make_image_buffer(cfg.buffer_size, env.horizon, shape, env.state_size,
                                    env.action_size)
         vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, encoder="conv",
-                        image_shape=shape, upsample=cfg.vq_upsample)
+                        image_shape=shape, upsample=cfg.vq_upsample, conv_dtype=cfg.conv_dtype)
     else:
         buffer = make_buffer(cfg.buffer_size, env.horizon, env.observation_size, env.action_size)
         vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, cfg.vq_hidden)

@@ -33,14 +33,18 @@ from cqm_jax.networks import MLP
 
 
 class ConvEncoder(nn.Module):
-    """64x64xC -> 4x4x128 by four stride-2 convolutions -> latent."""
+    """64x64xC -> 4x4x128 by four stride-2 convolutions -> latent. ``conv_dtype``: the
+    convolutions' computation dtype (parameters float32; the Dense runs in float32)."""
     out: int
+    conv_dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x):
+        x = x.astype(self.conv_dtype)
         for ch in (32, 64, 64, 128):
-            x = nn.relu(nn.Conv(ch, (4, 4), strides=(2, 2), padding="SAME")(x))
-        return nn.Dense(self.out)(x.reshape(x.shape[:-3] + (-1,)))
+            x = nn.relu(nn.Conv(ch, (4, 4), strides=(2, 2), padding="SAME",
+                                dtype=self.conv_dtype)(x))
+        return nn.Dense(self.out)(x.astype(jnp.float32).reshape(x.shape[:-3] + (-1,)))
 
 
 def depth_to_space(x, r: int = 2):
@@ -61,23 +65,28 @@ class ConvDecoder(nn.Module):
     output pixel sees the same 2x2-input neighbourhood a 4x4 stride-2 transposed convolution
     gives it (and more), without the zero-dilated input that transposed convolutions and their
     gradients run on.
+    ``conv_dtype``: the (transposed) convolutions' computation dtype (parameters float32; the
+    Dense runs in float32 and the output is cast back to float32).
     """
     image_shape: tuple[int, int, int]
     upsample: str = "transpose"
+    conv_dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, z):
         h, w, c = self.image_shape
         x = nn.relu(nn.Dense((h // 16) * (w // 16) * 128)(z))
-        x = x.reshape(z.shape[:-1] + (h // 16, w // 16, 128))
+        x = x.reshape(z.shape[:-1] + (h // 16, w // 16, 128)).astype(self.conv_dtype)
         for i, ch in enumerate((64, 64, 32, c)):
             if self.upsample == "transpose":
-                x = nn.ConvTranspose(ch, (4, 4), strides=(2, 2), padding="SAME")(x)
+                x = nn.ConvTranspose(ch, (4, 4), strides=(2, 2), padding="SAME",
+                                     dtype=self.conv_dtype)(x)
             else:
-                x = depth_to_space(nn.Conv(4 * ch, (3, 3), padding="SAME")(x), 2)
+                x = depth_to_space(nn.Conv(4 * ch, (3, 3), padding="SAME",
+                                           dtype=self.conv_dtype)(x), 2)
             if i < 3:
                 x = nn.relu(x)
-        return x
+        return x.astype(jnp.float32)
 
 
 @struct.dataclass
@@ -331,15 +340,19 @@ def make_vqvae(obs_size: int, num_codes: int = 128, code_dim: int = 64,
                commitment: float = 0.25, encoder: str = "mlp",
                image_shape: tuple[int, int, int] | None = None,
                normalizer: str = "running", obs_shift=None, obs_scale=None,
-               min_std: float = 1e-3, upsample: str = "transpose") -> VQVAE:
+               min_std: float = 1e-3, upsample: str = "transpose",
+               conv_dtype: str = "float32") -> VQVAE:
     """Build a VQ-VAE (Sec. 4.1): k = ``num_codes`` codes of dim ``code_dim`` (paper: 128 x 64
     for states, latent 32 for images); MLP ``hidden`` layers or the small conv net, whose
-    decoder upsamples by ``upsample`` (``ConvDecoder``)."""
+    decoder upsamples by ``upsample`` (``ConvDecoder``) and whose convolutions compute in
+    ``conv_dtype`` ("float32" or "bfloat16"; the codebook, distances and losses stay float32)."""
     for name, val in (("obs_size", obs_size), ("num_codes", num_codes), ("code_dim", code_dim)):
         if int(val) < 1:
             raise ValueError(f"{name} must be >= 1, got {val}")
     if upsample not in ("transpose", "subpixel"):
         raise ValueError(f"upsample must be 'transpose' or 'subpixel', got {upsample!r}")
+    if conv_dtype not in ("float32", "bfloat16"):
+        raise ValueError(f"conv_dtype must be 'float32' or 'bfloat16', got {conv_dtype!r}")
     if not 0.0 <= decay < 1.0:
         raise ValueError(f"decay must be in [0, 1), got {decay}")
     if eps <= 0 or commitment < 0:
@@ -359,7 +372,8 @@ def make_vqvae(obs_size: int, num_codes: int = 128, code_dim: int = 64,
             raise ValueError(f"obs_size {obs_size} != prod(image_shape {image_shape})")
         obs_shape, normalizer = tuple(int(s) for s in image_shape), "image"
         obs_shift, obs_scale = 127.5, 127.5
-        enc, dec = ConvEncoder(code_dim), ConvDecoder(obs_shape, upsample)
+        cd = jnp.dtype(conv_dtype)
+        enc, dec = ConvEncoder(code_dim, cd), ConvDecoder(obs_shape, upsample, cd)
     else:
         raise ValueError(f"encoder must be 'mlp' or 'conv', got {encoder!r}")
     if normalizer == "fixed":

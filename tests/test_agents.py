@@ -12,6 +12,8 @@ import pytest
 from cqm_jax.agents import check_agent_hparams, default_agent_hparams, make_agent
 from cqm_jax.buffer import Batch
 
+from jaxpr_eqns import eqns
+
 OBS, ACT, B = 3, 2, 16
 LOW, HIGH = np.array([-1.0, -0.25], np.float32), np.array([1.0, 0.25], np.float32)
 HIDDEN = (16, 16)
@@ -384,19 +386,12 @@ def test_td3_actor_step_reads_q1_without_the_second_head(dtype):
     grad = jax.make_jaxpr(jax.grad(lambda p: agent.actor_loss(
         p, state.critic_params, state.log_alpha, b.obs, b.goal, None, hp)[0]))(
         state.actor_params)
-    dots = [e for e in _eqns(grad.jaxpr) if e.primitive.name == "dot_general"]
+    dots = [e for e in eqns(grad.jaxpr) if e.primitive.name == "dot_general"]
     # the twin ensemble would show as matmuls batched over the heads
     batch = [e.params["dimension_numbers"][1] for e in dots]
     assert dots and all(b == ((), ()) for b in batch), batch
 
 
-def _eqns(jaxpr):
-    """Every equation of a jaxpr and of the jaxprs nested in it, in order."""
-    from jax.extend.core import jaxprs_in_params
-    for e in jaxpr.eqns:
-        yield e
-        for sub in jaxprs_in_params(e.params):
-            yield from _eqns(sub)
 
 
 @pytest.mark.parametrize("kind", ["td3", "sac"])
@@ -417,20 +412,20 @@ def test_activation_dtype_sets_the_hidden_matmuls_only(kind):
                            (lambda p: agent.actor.apply(p, o, o), state.actor_params)):
             out = jax.eval_shape(fn, params)
             jaxpr = jax.make_jaxpr(fn)(params)
-            dots = [e for e in _eqns(jaxpr.jaxpr) if e.primitive.name == "dot_general"]
+            dots = [e for e in eqns(jaxpr.jaxpr) if e.primitive.name == "dot_general"]
             in_dt = [tuple(v.aval.dtype for v in e.invars) for e in dots]
             f32, low = (jnp.dtype(jnp.float32),) * 2, (jnp.dtype(hidden_dt),) * 2
             assert in_dt == [f32] + [low] * (len(hidden) - 1) + [f32], (dtype, in_dt)
             # every hidden activation (the ReLUs, the first layer's included) is in the
             # activation dtype
-            relus = [e for e in _eqns(jaxpr.jaxpr) if e.primitive.name == "max"]
+            relus = [e for e in eqns(jaxpr.jaxpr) if e.primitive.name == "max"]
             assert len(relus) == len(hidden), relus
             assert all(e.outvars[0].aval.dtype == hidden_dt for e in relus), (dtype, relus)
             leaves = jax.tree.leaves(out, is_leaf=lambda x: hasattr(x, "dtype"))
             assert all(getattr(x, "dtype", jnp.float32) == jnp.float32 for x in leaves), out
         loss = lambda p: jnp.sum(agent.critic.apply(p, o, o, a))
         grad_jaxpr = jax.make_jaxpr(jax.grad(loss))(state.critic_params)
-        sums = [e for e in _eqns(grad_jaxpr.jaxpr) if e.primitive.name == "reduce_sum"]
+        sums = [e for e in eqns(grad_jaxpr.jaxpr) if e.primitive.name == "reduce_sum"]
         assert sums and all(e.outvars[0].aval.dtype == jnp.float32 for e in sums), (
             dtype, [e.outvars[0].aval for e in sums])
     chex.assert_trees_all_equal(init["float32"], init["bfloat16"])

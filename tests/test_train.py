@@ -32,6 +32,7 @@ from cqm_jax import config as config_lib
 from cqm_jax import train
 from cqm_jax.trainer import make_train
 
+from jaxpr_eqns import eqns
 from shared_jit import shared_jit, shared_make_train  # noqa: F401 (the autouse fixture)
 
 CFG = config_lib.load_preset("tiny").replace(seeds=2)
@@ -815,6 +816,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(vq_buffer_size=100), "vq_buffer_size", "100"),  # < horizon 150
     (dict(kde_samples=5000), "kde_samples", "5000"),
     (dict(kde_repeats=0), "kde_repeats", "0"),
+    (dict(conv_dtype="bfloat16"), "conv_dtype", "bfloat16"),  # a state env has no convolutions
     (dict(sac_init_alpha=0.0), "sac_init_alpha", "0.0"),
     (dict(max_waypoints=1), "max_waypoints", "1"),
     (dict(agent="ppo"), "agent", "ppo"),
@@ -845,18 +847,11 @@ BAD = [  # (override, field, value as it must appear in the message)
 ]
 
 
-def _eqns(jaxpr):
-    """Every equation of a (closed) jaxpr and of all the jaxprs nested in it, in order."""
-    from jax.extend import core as jcore
-    for eqn in getattr(jaxpr, "jaxpr", jaxpr).eqns:
-        yield eqn
-        for sub in jcore.jaxprs_in_params(eqn.params):
-            yield from _eqns(sub)
 
 
 def _dot_precisions(jaxpr):
     """The ``precision`` of every dot_general / conv in a jaxpr and all its sub-jaxprs."""
-    return [str(e.params["precision"]) for e in _eqns(jaxpr)
+    return [str(e.params["precision"]) for e in eqns(jaxpr)
             if e.primitive.name in ("dot_general", "conv_general_dilated")]
 
 
@@ -879,7 +874,7 @@ def test_matmul_precision_reaches_every_matmul_of_a_chunk(trainer):
     assert kde and sum(found["default"].values()) > 50, found["default"]
     # among the HIGHEST ones, the nearest-code distances: (B, D) x (D, K codes)
     codes = (trainer.cfg.code_dim, trainer.cfg.num_codes)
-    nearest = [e for e in _eqns(jaxprs["default"])
+    nearest = [e for e in eqns(jaxprs["default"])
                if e.primitive.name == "dot_general" and "HIGHEST" in str(e.params["precision"])
                and tuple(e.invars[1].aval.shape[-2:]) == codes]
     assert nearest, "no HIGHEST nearest-code matmul in the chunk"
@@ -899,7 +894,7 @@ def test_activation_dtype_reaches_the_agent_networks_of_a_chunk(trainer, env):
 
     def dot_dtypes(jaxpr):
         return collections.Counter(tuple(str(v.aval.dtype) for v in e.invars)
-                                   for e in _eqns(jaxpr) if e.primitive.name == "dot_general")
+                                   for e in eqns(jaxpr) if e.primitive.name == "dot_general")
 
     state = jax.eval_shape(trainer.init, jax.random.key(0))
     hp = {k: jax.numpy.broadcast_to(v, (trainer.n_members,))

@@ -213,6 +213,48 @@ def test_update_encodes_each_observation_goal_pair_in_one_pass(image_agent, monk
     assert shapes == ([(2, 8) + IMG] * 6 if fuse else [(8,) + IMG] * 12), shapes
 
 
+def test_conv_dtype_bfloat16_runs_the_encoder_convolutions_in_bfloat16(trainer, env):
+    """``conv_dtype`` bfloat16: every convolution of the image critic (forward and backward)
+    takes bfloat16 operands and nothing else does; parameters keep their float32 values (the
+    same initial ones), the Q values come out float32 and near the float32 net's; the
+    trainer's config reaches the agent's and the VQ-VAE's convolutions."""
+    from cqm_jax import networks
+    from cqm_jax.vqvae import ConvDecoder, ConvEncoder
+    from jaxpr_eqns import eqns
+    nets, out, n_convs = {}, {}, {}
+    img = jax.random.randint(jax.random.key(5), (4,) + IMG, 0, 256).astype(jnp.uint8)
+    act = jnp.zeros((4, 2))
+    for name in ("float32", "bfloat16"):
+        agent = make_agent("td3", int(np.prod(IMG)), 2, [-1, -1], [1, 1], hidden=(16, 16),
+                           image_shape=IMG, encoder_features=8, encoder_filters=8,
+                           encoder_strides=(2, 2), conv_dtype=name)
+        st = agent.init(jax.random.key(0))
+        nets[name] = st.critic_params
+        q = lambda p: agent.critic.apply(p, img, img, act)
+        out[name] = q(st.critic_params)
+        grad = jax.make_jaxpr(jax.grad(lambda p: jnp.sum(q(p)[0])))(st.critic_params)
+        convs = [e for e in eqns(grad) if e.primitive.name == "conv_general_dilated"]
+        n_convs[name] = len(convs)
+        assert all({v.aval.dtype for v in e.invars} == {jnp.dtype(name)} for e in convs), name
+        dots = [e for e in eqns(grad) if e.primitive.name == "dot_general"]
+        assert all(v.aval.dtype == jnp.float32 for e in dots for v in e.invars), name
+    # 2 convs per encoder, obs and goal: 4 forward, their kernel and input cotangents
+    assert n_convs["float32"] == n_convs["bfloat16"] > 4, n_convs
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(a, b), nets["float32"],
+                 nets["bfloat16"])
+    assert all(x.dtype == jnp.float32 for x in jax.tree.leaves(nets["bfloat16"]))
+    for a, b in zip(out["float32"], out["bfloat16"]):
+        assert b.dtype == jnp.float32
+        np.testing.assert_allclose(b, a, atol=0.05)
+    assert trainer.agent.critic.conv_dtype == jnp.float32 and trainer.cfg.conv_dtype == "float32"
+    from cqm_jax.trainer import make_train
+    tr = make_train(trainer.cfg.replace(conv_dtype="bfloat16"), env, 1)
+    assert tr.agent.critic.conv_dtype == jnp.bfloat16
+    assert isinstance(tr.vq.encoder_net, ConvEncoder) and isinstance(tr.vq.decoder_net, ConvDecoder)
+    assert tr.vq.encoder_net.conv_dtype == jnp.bfloat16 == tr.vq.decoder_net.conv_dtype
+    assert networks.PixelEncoder().conv_dtype == jnp.float32  # the default stays float32
+
+
 # ---- landmarks and KDE ---------------------------------------------------------------------------
 def test_landmark_of_each_code_is_a_real_observation_that_quantises_to_it(trainer):
     # candidates: plain-coloured images (an untrained encoder spreads them over several codes),
@@ -318,7 +360,7 @@ def test_kde_space_reads_the_images_states_pixels_or_encodings(env):
 @pytest.mark.parametrize("field,value", [("goal_noise", 2.0), ("image_size", 20),
                                          ("kde_space", "raw"),
                                          ("landmarks", "replay"), ("vq_buffer_size", 5000),
-                                         ("horizon", -1)])
+                                         ("horizon", -1), ("conv_dtype", "float16")])
 def test_bad_image_config_names_field_and_value(field, value):
     bad = CFG.replace(**{field: value})
     with pytest.raises(ValueError, match=rf"{field}:.*{value!r}"):

@@ -124,13 +124,15 @@ def test_depth_to_space_fills_each_block_from_one_pixels_channels():
             np.testing.assert_array_equal(y[:, a::2, b::2, :], xn[..., (2 * a + b) * 2:(2 * a + b) * 2 + 2])
 
 
-@pytest.mark.parametrize("upsample", ["subpixel", "transpose"])
-def test_conv_decoders_learn_to_reconstruct(upsample):
-    """Both upsamplings fit four fixed 16x16 images from a data-initialised codebook: after 100
-    updates the reconstruction error (1 ~ untrained) is below the 0.50 at which a decoder that
-    only outputs the images' mean stalls (measured: 0.29 subpixel, 0.32 transpose)."""
+@pytest.mark.parametrize("upsample,conv_dtype", [("subpixel", "float32"), ("transpose", "float32"),
+                                                 ("subpixel", "bfloat16")])
+def test_conv_decoders_learn_to_reconstruct(upsample, conv_dtype):
+    """Both upsamplings, and the trainer's sub-pixel one with bfloat16 convolutions, fit four
+    fixed 16x16 images from a data-initialised codebook: after 100 updates the reconstruction
+    error (1 ~ untrained) is below the 0.50 at which a decoder that only outputs the images'
+    mean stalls (measured: 0.29 subpixel, 0.32 transpose)."""
     vq = make_vqvae(16 * 16 * 3, num_codes=4, code_dim=8, encoder="conv", image_shape=(16, 16, 3),
-                    upsample=upsample)
+                    upsample=upsample, conv_dtype=conv_dtype)
     yy, xx = np.mgrid[0:16, 0:16]
     zero = np.zeros_like(xx)
     imgs = np.stack([np.stack([(xx < 8) * 255, (yy < 8) * 255, zero], -1),
@@ -153,9 +155,39 @@ def test_conv_decoders_learn_to_reconstruct(upsample):
     assert recon[-5:].mean() < 0.45 and recon[-5:].mean() < 0.7 * recon[0], (recon[0], recon[-5:])
 
 
+def test_conv_dtype_bfloat16_runs_every_convolution_in_bfloat16():
+    """conv_dtype bfloat16: each convolution of an update (encoder, decoder, forward and
+    backward) takes bfloat16 operands, the rest (Dense layers, codebook distances) float32;
+    the parameters are float32 with the float32 model's initial values, and the losses and the
+    reconstruction come out float32."""
+    from jaxpr_eqns import eqns
+    imgs = jax.random.randint(jax.random.PRNGKey(1), (2, 16, 16, 3), 0, 256).astype(jnp.uint8)
+    params, counts = {}, {}
+    for name in ("float32", "bfloat16"):
+        vq = make_vqvae(16 * 16 * 3, num_codes=4, code_dim=8, encoder="conv",
+                        image_shape=(16, 16, 3), upsample="subpixel", conv_dtype=name)
+        state = vq.init(jax.random.PRNGKey(0))
+        params[name] = state.params
+        jaxpr = jax.make_jaxpr(lambda s: vq.update(s, imgs, 1e-3))(state)
+        convs = [e for e in eqns(jaxpr) if e.primitive.name == "conv_general_dilated"]
+        counts[name] = len(convs)
+        assert all({v.aval.dtype for v in e.invars} == {jnp.dtype(name)} for e in convs), name
+        dots = [e for e in eqns(jaxpr) if e.primitive.name == "dot_general"]
+        assert dots and all(v.aval.dtype == jnp.float32 for e in dots for v in e.invars), name
+        new, m = jax.jit(lambda s: vq.update(s, imgs, 1e-3))(state)
+        assert all(x.dtype == jnp.float32 for x in jax.tree.leaves(new.params))
+        assert m["loss"].dtype == jnp.float32 and np.isfinite(float(m["loss"]))
+        assert jax.jit(vq.reconstruct)(state, imgs).dtype == jnp.float32
+    assert counts["float32"] == counts["bfloat16"] >= 8, counts  # 4 + 4 forward, and backward
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(a, b), params["float32"],
+                 params["bfloat16"])
+
+
 def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="upsample must be 'transpose' or 'subpixel', got 'nearest'"):
         make_vqvae(12, encoder="conv", image_shape=(16, 16, 3), upsample="nearest")
+    with pytest.raises(ValueError, match="conv_dtype must be 'float32' or 'bfloat16', got 'float16'"):
+        make_vqvae(768, encoder="conv", image_shape=(16, 16, 3), conv_dtype="float16")
     with pytest.raises(ValueError, match="num_codes"):
         make_vqvae(6, num_codes=0)
     with pytest.raises(ValueError, match="encoder"):

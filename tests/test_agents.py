@@ -392,8 +392,6 @@ def test_td3_actor_step_reads_q1_without_the_second_head(dtype):
     assert dots and all(b == ((), ()) for b in batch), batch
 
 
-
-
 @pytest.mark.parametrize("kind", ["td3", "sac"])
 def test_activation_dtype_sets_the_hidden_matmuls_only(kind):
     """activation_dtype bfloat16: the hidden-layer matmuls after the first take bfloat16

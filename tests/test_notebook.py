@@ -86,3 +86,21 @@ def test_results_notebook_redraws_saved_runs(tmp_path, monkeypatch):
             assert row.split()[3] == str(steps), (run, member, row, steps)
         if summary.get("wall_s_to_mean_success_0.9") is not None:
             assert str(summary["wall_s_to_mean_success_0.9"]) in text, run
+    # images against states (issue #8): each -Viz run beside its state env's reference run,
+    # the state run's success read at its last evaluation at or before the -Viz run's last
+    refs = {"PointNMaze-Viz": "pointn_h100_session33", "PointSpiralMaze-Viz": "pointspiral_h200_session34"}
+    for run in runs:
+        with open(os.path.join(results, run, "config.json")) as f:
+            env = json.load(f)["config"]["env"]
+        if env not in refs or not os.path.isdir(os.path.join(results, refs[env])):
+            continue
+        rows_of = lambda d: results_io.read_metrics(results_io.metrics_path(os.path.join(results, d)))
+        viz_rows, state_rows = rows_of(run), rows_of(refs[env])
+        steps = viz_rows[-1]["env_steps"]
+        state_at = [r for r in state_rows if r["env_steps"] <= steps]
+        state_mean = (sum(state_at[-1]["success_any"]) / len(state_at[-1]["success_any"])
+                      if state_at else None)
+        want = "-" if state_mean is None else f"{state_mean:.2f}"
+        row = next(line for line in text.splitlines() if line.startswith(f"{run:36} {refs[env]:28}"))
+        viz_mean = sum(viz_rows[-1]["success_any"]) / len(viz_rows[-1]["success_any"])
+        assert row.split()[2:] == [str(steps), f"{viz_mean:.2f}", want], row

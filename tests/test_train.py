@@ -847,8 +847,6 @@ BAD = [  # (override, field, value as it must appear in the message)
 ]
 
 
-
-
 def _dot_precisions(jaxpr):
     """The ``precision`` of every dot_general / conv in a jaxpr and all its sub-jaxprs."""
     return [str(e.params["precision"]) for e in eqns(jaxpr)

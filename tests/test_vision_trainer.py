@@ -231,7 +231,8 @@ def test_conv_dtype_bfloat16_runs_the_encoder_convolutions_in_bfloat16(trainer, 
         st = agent.init(jax.random.key(0))
         nets[name] = st.critic_params
         q = lambda p: agent.critic.apply(p, img, img, act)
-        out[name] = q(st.critic_params)
+        out[name] = tuple(q(st.critic_params)) + (agent.critic.apply(st.critic_params, img,
+                                                              method=agent.critic.encode),)
         grad = jax.make_jaxpr(jax.grad(lambda p: jnp.sum(q(p)[0])))(st.critic_params)
         convs = [e for e in eqns(grad) if e.primitive.name == "conv_general_dilated"]
         n_convs[name] = len(convs)
@@ -243,9 +244,12 @@ def test_conv_dtype_bfloat16_runs_the_encoder_convolutions_in_bfloat16(trainer, 
     jax.tree.map(lambda a, b: np.testing.assert_array_equal(a, b), nets["float32"],
                  nets["bfloat16"])
     assert all(x.dtype == jnp.float32 for x in jax.tree.leaves(nets["bfloat16"]))
-    for a, b in zip(out["float32"], out["bfloat16"]):
+    # the twin Q values (0.05-0.7 here) within 0.01 and the encoder features (tanh, in [-1, 1])
+    # within 0.03 (measured: 1.2e-3 and 8e-3), and not bit-equal: bfloat16 did round them
+    for a, b, tol in zip(out["float32"], out["bfloat16"], (0.01, 0.01, 0.03)):
         assert b.dtype == jnp.float32
-        np.testing.assert_allclose(b, a, atol=0.05)
+        np.testing.assert_allclose(b, a, atol=tol)
+    assert float(jnp.max(jnp.abs(out["float32"][2] - out["bfloat16"][2]))) > 0
     assert trainer.agent.critic.conv_dtype == jnp.float32 and trainer.cfg.conv_dtype == "float32"
     from cqm_jax.trainer import make_train
     tr = make_train(trainer.cfg.replace(conv_dtype="bfloat16"), env, 1)

@@ -25,6 +25,7 @@ from cqm_jax.buffer import make_image_buffer
 from cqm_jax.trainer import LandmarkState
 
 from compile_opts import FULL_OPT
+from jaxpr_eqns import eqns
 from shared_jit import shared_jit, shared_make_train  # noqa: F401 (the autouse fixture)
 
 CFG = config_lib.load_preset("tiny-viz")
@@ -145,20 +146,9 @@ def test_pairwise_distance_encodes_each_image_once(image_agent):
     direct = jax.jit(lambda x, y: agent.temporal_distance(st, x[:, None], y[None]))(a, b)
     np.testing.assert_allclose(d, direct, rtol=1e-5, atol=1e-5)
     # every convolution sees n or m images, never n * m
-    jaxpr = jax.make_jaxpr(pair)(a, b)
-    conv_batches = []
-
-    def walk(jp):
-        for eqn in jp.eqns:
-            if eqn.primitive.name == "conv_general_dilated":
-                conv_batches.append(int(np.prod(eqn.invars[0].aval.shape[:-3])))
-            for v in eqn.params.values():
-                for x in v if isinstance(v, (tuple, list)) else [v]:
-                    if hasattr(x, "eqns"):
-                        walk(x)
-                    elif hasattr(getattr(x, "jaxpr", None), "eqns"):
-                        walk(x.jaxpr)
-    walk(jaxpr.jaxpr)
+    conv_batches = [int(np.prod(e.invars[0].aval.shape[:-3]))
+                    for e in eqns(jax.make_jaxpr(pair)(a, b))
+                    if e.primitive.name == "conv_general_dilated"]
     assert conv_batches and set(conv_batches) <= {n, m}, conv_batches
 
 
@@ -220,7 +210,6 @@ def test_conv_dtype_bfloat16_runs_the_encoder_convolutions_in_bfloat16(trainer, 
     trainer's config reaches the agent's and the VQ-VAE's convolutions."""
     from cqm_jax import networks
     from cqm_jax.vqvae import ConvDecoder, ConvEncoder
-    from jaxpr_eqns import eqns
     nets, out, n_convs = {}, {}, {}
     img = jax.random.randint(jax.random.key(5), (4,) + IMG, 0, 256).astype(jnp.uint8)
     act = jnp.zeros((4, 2))

@@ -7,6 +7,8 @@ import pytest
 
 from cqm_jax.vqvae import depth_to_space, make_vqvae
 
+from jaxpr_eqns import eqns
+
 C, K = 8, 16
 _rng = np.random.default_rng(0)
 # point-like observations: x-y spread over a maze, heading-ish and small velocity-ish dims
@@ -160,7 +162,6 @@ def test_conv_dtype_bfloat16_runs_every_convolution_in_bfloat16():
     backward) takes bfloat16 operands, the rest (Dense layers, codebook distances) float32;
     the parameters are float32 with the float32 model's initial values, and the losses and the
     reconstruction come out float32."""
-    from jaxpr_eqns import eqns
     imgs = jax.random.randint(jax.random.PRNGKey(1), (2, 16, 16, 3), 0, 256).astype(jnp.uint8)
     params, counts = {}, {}
     for name in ("float32", "bfloat16"):

@@ -280,17 +280,8 @@ def test_data_initialised_codebook_does_not_collapse_on_ant_like_data():
 def test_nearest_code_distances_use_full_float32_precision():
     """The code assignment's matmul asks for HIGHEST precision (the default runs on TF32
     tensor cores on GPUs, which blurs the distances between nearby codes)."""
-    from jax.extend import core as jcore
     state = ANT_VQ.init(jax.random.key(0))
     jaxpr = jax.make_jaxpr(ANT_VQ.quantize)(state, ant_like(jax.random.key(1), 8))
-    precisions = []
-
-    def walk(jp):
-        for e in jp.eqns:
-            if e.primitive.name == "dot_general":
-                precisions.append(e.params["precision"])
-            for sub in jcore.jaxprs_in_params(e.params):
-                walk(sub)
-    walk(jaxpr.jaxpr)
+    precisions = [e.params["precision"] for e in eqns(jaxpr) if e.primitive.name == "dot_general"]
     highest = jax.lax.Precision.HIGHEST
     assert any(p is not None and all(q == highest for q in p) for p in precisions), precisions

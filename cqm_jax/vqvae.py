@@ -29,6 +29,7 @@ import numpy as np
 import optax
 from flax import struct
 
+from cqm_jax.config import ACTIVATION_DTYPES  # the dtype names (float32, bfloat16)
 from cqm_jax.networks import MLP
 
 
@@ -351,8 +352,9 @@ def make_vqvae(obs_size: int, num_codes: int = 128, code_dim: int = 64,
             raise ValueError(f"{name} must be >= 1, got {val}")
     if upsample not in ("transpose", "subpixel"):
         raise ValueError(f"upsample must be 'transpose' or 'subpixel', got {upsample!r}")
-    if conv_dtype not in ("float32", "bfloat16"):
-        raise ValueError(f"conv_dtype must be 'float32' or 'bfloat16', got {conv_dtype!r}")
+    if conv_dtype not in ACTIVATION_DTYPES:
+        raise ValueError("conv_dtype must be " + " or ".join(repr(d) for d in ACTIVATION_DTYPES)
+                         + f", got {conv_dtype!r}")
     if not 0.0 <= decay < 1.0:
         raise ValueError(f"decay must be in [0, 1), got {decay}")
     if eps <= 0 or commitment < 0:

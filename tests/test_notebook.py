@@ -90,12 +90,11 @@ def test_results_notebook_redraws_saved_runs(tmp_path, monkeypatch):
     # the state run's success read at its last evaluation at or before the -Viz run's last
     refs = {"PointNMaze-Viz": "pointn_h100_session33", "PointSpiralMaze-Viz": "pointspiral_h200_session34"}
     for run in runs:
-        with open(os.path.join(results, run, "config.json")) as f:
-            env = json.load(f)["config"]["env"]
+        cfg, viz_rows = results_io.load_run(os.path.join(results, run))
+        env = cfg["config"]["env"]
         if env not in refs or not os.path.isdir(os.path.join(results, refs[env])):
             continue
-        rows_of = lambda d: results_io.read_metrics(results_io.metrics_path(os.path.join(results, d)))
-        viz_rows, state_rows = rows_of(run), rows_of(refs[env])
+        state_rows = results_io.load_run(os.path.join(results, refs[env]))[1]
         steps = viz_rows[-1]["env_steps"]
         state_at = [r for r in state_rows if r["env_steps"] <= steps]
         state_mean = (sum(state_at[-1]["success_any"]) / len(state_at[-1]["success_any"])

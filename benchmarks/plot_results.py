@@ -6,7 +6,8 @@
 Each run directory is one panel row: success (any step, evaluation on the final goal),
 distance from curriculum goal to final goal, and alpha against env steps, one line per member
 and the member mean in black. Also prints a table of the final values and the env steps of
-training after which each member's success reached 0.9 (runs whose ``config.json`` says
+training after which each member's success reached 0.9, first and held (the first crossing
+whose next evaluation is at 0.9 too, ``steps_to_success``; runs whose ``config.json`` says
 ``eval_at: iteration_start`` evaluated before their row's env steps, so a row measures the agent
 trained on the previous row's steps; older runs evaluated after them).
 
@@ -14,7 +15,7 @@ trained on the previous row's steps; older runs evaluated after them).
 group instead, the mean over its seeds with their range shaded: the distance from the agent to
 the final goal at the end of the evaluation episodes (the paper's Fig. 9 measure) and the
 end-of-episode success, and prints a table per group (the distance averaged over every row and
-over the last 5, success over the last 5, env steps to 0.9 per seed).
+over the last 5, success over the last 5, env steps to 0.9 per seed, first and held).
 """
 
 from __future__ import annotations
@@ -59,7 +60,8 @@ def groups(labels):
 
 def group_table(cfg, rows, last=5):
     """Per group: mean final distance over all rows and the last ``last`` rows, mean success
-    over the last rows, and each seed's env steps to success 0.9 (None: never)."""
+    over the last rows, and each seed's env steps to success 0.9, first and held (None:
+    never)."""
     labels = cfg["members"]
     dist = np.array([row["final_distance"] for row in rows], dtype=float)
     succ = np.array([row["success"] for row in rows], dtype=float)
@@ -67,7 +69,8 @@ def group_table(cfg, rows, last=5):
     return {g: {"final_distance_mean": float(dist[:, idx].mean()),
                 "final_distance_last": float(dist[-last:, idx].mean()),
                 "success_last": float(succ[-last:, idx].mean()),
-                "env_steps_to_0.9": [to_09["env_steps_to_success_0.9"][i] for i in idx]}
+                "env_steps_to_0.9": [to_09["env_steps_to_success_0.9"][i] for i in idx],
+                "env_steps_to_held_0.9": [to_09["env_steps_to_held_success_0.9"][i] for i in idx]}
             for g, idx in groups(labels).items()}
 
 
@@ -89,20 +92,23 @@ def member_rows(name, cfg, rows):
     succ = np.array([row["success_any"] for row in rows], dtype=float)
     to_09 = steps_to_09(cfg, rows)
     for i, lab in enumerate(labels):
-        print(f"| {name} | {lab} | {succ[-1, i]:.2f} | {to_09['env_steps_to_success_0.9'][i]} |")
+        print(f"| {name} | {lab} | {succ[-1, i]:.2f} | {to_09['env_steps_to_success_0.9'][i]} "
+              f"| {to_09['env_steps_to_held_success_0.9'][i]} |")
 
 
 def group_rows(name, cfg, rows):
     for g, t in group_table(cfg, rows).items():
         print(f"| {name} | {g} | {t['final_distance_mean']:.2f} | {t['final_distance_last']:.2f} "
-              f"| {t['success_last']:.2f} | {', '.join(map(str, t['env_steps_to_0.9']))} |")
+              f"| {t['success_last']:.2f} | {', '.join(map(str, t['env_steps_to_0.9']))} "
+              f"| {', '.join(map(str, t['env_steps_to_held_0.9']))} |")
 
 
 VIEWS = {  # name -> panels, panel width, table header, lines, table rows, default PNG name
-    "members": (PANELS, 4.3, "| run | member | final success | env steps to 0.9 |\n|---|---|---:|---:|",
+    "members": (PANELS, 4.3, ("| run | member | final success | env steps to 0.9 | held |\n"
+                 "|---|---|---:|---:|---:|"),
                 member_lines, member_rows, "curves_redrawn.png"),
     "groups": (GROUP_PANELS, 4.6, "| run | group | final distance, mean of all rows | last 5 rows "
-               "| success, last 5 rows | env steps to 0.9 per seed |\n|---|---|---:|---:|---:|---|",
+               "| success, last 5 rows | env steps to 0.9 per seed | held |\n|---|---|---:|---:|---:|---|---|",
                group_lines, group_rows, "groups.png"),
 }
 

@@ -59,4 +59,4 @@ case "$preset" in
   *3Way*|*2Way*) python3 benchmarks/eval_goals.py "$run" --episodes 32 2>&1 \
                    | grep --line-buffered -v "import warp\|import mujoco_warp" || true ;;
 esac
-python3 benchmarks/plot_results.py "$out" --out "$out/curves_redrawn.png" | head -12 || true
+python3 benchmarks/plot_results.py "$out" --out "$out/curves_redrawn.png" || true

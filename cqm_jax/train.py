@@ -338,10 +338,18 @@ def steps_to_success(rows: list[dict], n_members: int, level: float = 0.9,
     i.e. seconds since ``run`` began (build and compile included) when the run had that
     evaluation, an upper bound on when that agent existed; None for rows without it (before
     a resume).
+
+    One evaluation can cross by luck: all its episodes start alike, so a policy that happens to
+    run through the goal (even an untrained one) scores near 1 once and 0 next time.
+    ``env_steps_to_held_success_{level}`` and ``env_steps_to_held_mean_success_{level}`` count
+    only a crossing whose next evaluation is at ``level`` too (two in a row; None where the run
+    ends before one), the same env-step convention.
     """
     per, per_wall = [None] * n_members, [None] * n_members
-    mean = mean_wall = None
+    held = [None] * n_members
+    mean = mean_wall = held_mean = None
     trained_on = 0  # env steps collected before the row's iteration
+    prev = None  # (steps, vals) of the previous row with an evaluation
     for r in rows:
         vals = r.get("success_any")
         steps = trained_on if eval_at_start else int(r["env_steps"])
@@ -349,10 +357,18 @@ def steps_to_success(rows: list[dict], n_members: int, level: float = 0.9,
             for i, v in enumerate(vals):
                 if per[i] is None and v >= level:
                     per[i], per_wall[i] = steps, r.get("wall_s")
+                if held[i] is None and prev is not None and v >= level and prev[1][i] >= level:
+                    held[i] = prev[0]
             if mean is None and sum(vals) / len(vals) >= level:
                 mean, mean_wall = steps, r.get("wall_s")
+            if (held_mean is None and prev is not None and sum(vals) / len(vals) >= level
+                    and sum(prev[1]) / len(prev[1]) >= level):
+                held_mean = prev[0]
+            prev = (steps, vals)
         trained_on = int(r["env_steps"])
-    out = {f"env_steps_to_success_{level}": per, f"env_steps_to_mean_success_{level}": mean}
+    out = {f"env_steps_to_success_{level}": per, f"env_steps_to_mean_success_{level}": mean,
+           f"env_steps_to_held_success_{level}": held,
+           f"env_steps_to_held_mean_success_{level}": held_mean}
     if any("wall_s" in r for r in rows):
         out[f"wall_s_to_success_{level}"] = per_wall
         out[f"wall_s_to_mean_success_{level}"] = mean_wall
@@ -524,6 +540,9 @@ def run(cfg: Config, run_dir: str, sweeps: dict, resume: bool = False, progress_
         print(f"[cqm] success >= 0.9 first evaluated at (s since start, per member) "
               f"{summary['wall_s_to_success_0.9']}, the mean at "
               f"{summary['wall_s_to_mean_success_0.9']}", flush=True)
+    print(f"[cqm] env steps to success >= 0.9 per member {summary['env_steps_to_success_0.9']}; "
+          f"held (two evaluations in a row) {summary['env_steps_to_held_success_0.9']}, the mean "
+          f"{summary['env_steps_to_held_mean_success_0.9']}", flush=True)
     return summary
 
 

@@ -42,8 +42,10 @@ def test_group_table_means_over_seeds_and_rows(tmp_path):
     assert t["full"]["success_last"] == 1.0
     # iteration-start evaluations credit the previous row's env steps
     assert t["full"]["env_steps_to_0.9"] == [2000, 4000]
+    assert t["full"]["env_steps_to_held_0.9"] == [2000, 4000]
     assert t["no_planning"] == {"final_distance_mean": 7.5, "final_distance_last": 7.5,
-                                "success_last": 0.0, "env_steps_to_0.9": [None, None]}
+                                "success_last": 0.0, "env_steps_to_0.9": [None, None],
+                                "env_steps_to_held_0.9": [None, None]}
 
 
 def test_by_group_command_draws_and_prints_every_group(tmp_path):

@@ -1137,11 +1137,28 @@ def test_steps_to_success_reads_first_crossings():
     out = train.steps_to_success(rows, 2)
     assert out["env_steps_to_success_0.9"] == [200, 0]
     assert out["env_steps_to_mean_success_0.9"] == 200
+    # held: a crossing whose next evaluation is at 0.9 too; member 1's lucky first row is not one
+    assert out["env_steps_to_held_success_0.9"] == [None, 200]
+    assert out["env_steps_to_held_mean_success_0.9"] is None
     none = train.steps_to_success(rows[1:2], 2)
-    assert none == {"env_steps_to_success_0.9": [None, None], "env_steps_to_mean_success_0.9": None}
+    assert none == {"env_steps_to_success_0.9": [None, None], "env_steps_to_mean_success_0.9": None,
+                    "env_steps_to_held_success_0.9": [None, None],
+                    "env_steps_to_held_mean_success_0.9": None}
     # runs that evaluated after the iteration's updates count the row's own env steps
     old = train.steps_to_success(rows, 2, eval_at_start=False)
-    assert old == {"env_steps_to_success_0.9": [300, 100], "env_steps_to_mean_success_0.9": 300}
+    assert old == {"env_steps_to_success_0.9": [300, 100], "env_steps_to_mean_success_0.9": 300,
+                   "env_steps_to_held_success_0.9": [None, 300],
+                   "env_steps_to_held_mean_success_0.9": None}
+    # both members held from row 3 on: the mean is held from there as well
+    more = rows + [{"env_steps": 500, "success_any": [0.9, 0.9]},
+                   {"env_steps": 600, "success_any": [1.0, 1.0]}]
+    out = train.steps_to_success(more, 2)
+    assert out["env_steps_to_held_success_0.9"] == [400, 200]
+    assert out["env_steps_to_mean_success_0.9"] == 200
+    assert out["env_steps_to_held_mean_success_0.9"] == 400
+    # rows without an evaluation (None) are skipped, not read as a break in the run
+    gap = more[:4] + [{"env_steps": 450, "success_any": None}] + more[4:]
+    assert train.steps_to_success(gap, 2)["env_steps_to_held_success_0.9"] == [450, 200]
     # rows with wall_s (since session 5): the wall time of the crossing row
     timed = [dict(r, wall_s=10.0 * (k + 1)) for k, r in enumerate(rows)]
     out = train.steps_to_success(timed, 2)

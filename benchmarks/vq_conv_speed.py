@@ -27,6 +27,8 @@ median of ``--repeats`` timed calls after a warm-up; lower + compile timed apart
   *_bf16conv             the piece with ``conv_dtype`` bfloat16 (the trainer's option since
                          session 37: every convolution computes in bfloat16, parameters and
                          the Dense layers float32); ``agent_bf16conv`` stacks pairs as ``agent``
+  agent_bf16conv_shift4  ``agent_bf16conv`` with ``image_shift`` 4 (DrQ's random shift on every
+                         image the update reads, session 38): what the shift costs
 Prints a table (ms per step of all members together, and per member) and writes the JSON with
 ``--out`` (a Markdown table beside it).
 """
@@ -42,7 +44,8 @@ from benchmarks.component_speed import _time as time_piece  # noqa: E402
 from benchmarks.results_io import save_results  # noqa: E402
 
 PIECES = ("vq_transpose", "vq_subpixel", "vq_transpose_bf16", "vq_subpixel_bf16", "enc", "enc_bf16",
-          "agent", "agent_unpaired", "vq_subpixel_bf16conv", "enc_bf16conv", "agent_bf16conv")
+          "agent", "agent_unpaired", "vq_subpixel_bf16conv", "enc_bf16conv", "agent_bf16conv",
+          "agent_bf16conv_shift4")
 
 
 def build(piece: str, members: int, batch: int, steps: int, image: int):
@@ -58,7 +61,7 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
     from cqm_jax.vqvae import make_vqvae
 
     shape = (image, image, 3)
-    conv_dtype = "bfloat16" if piece.endswith("_bf16conv") else "float32"
+    conv_dtype = "bfloat16" if "_bf16conv" in piece else "float32"
     keys = jax.random.split(jax.random.key(0), members)
     imgs = jax.random.randint(jax.random.key(1), (members, 4 * batch) + shape, 0, 256
                               ).astype(jnp.uint8)
@@ -78,7 +81,7 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
     elif piece.startswith("agent"):
         agent = make_agent("td3", image * image * 3, 2, [-1.0, -1.0], [1.0, 1.0],
                            image_shape=shape, fuse_critics=piece != "agent_unpaired",
-                           conv_dtype=conv_dtype)
+                           conv_dtype=conv_dtype, image_shift=4 if piece.endswith("_shift4") else 0)
         state = jax.vmap(agent.init)(keys)
         hp = default_baseline_hparams("td3")
 

@@ -46,6 +46,10 @@ the rest). The actor has no encoder: it reads the *agent critic's* features, det
 features. Images stay uint8 up to the encoder (no running normaliser). `embed` gives one vector per
 image (agent-critic features ++ graph-critic features) and `distance_from_embeddings` the
 TemporalDist between embeddings, so all-pairs distances over N landmarks encode N images, not N^2.
+``image_shift`` > 0 (ours, DrQ's random shift; default 0, off): every image an `update` reads
+(observation, next observation and goal of both batches) is edge-padded by that many pixels
+and cropped back at an offset drawn per image (`random_shift`); acting, embeddings and
+distances read the images as they are.
 
 Schedule per `update` call (one gradient step): critic and graph critic every step; actor (and
 SAC's temperature) when `step % actor_every == 0` (`lax.cond`); Polyak targets
@@ -160,6 +164,20 @@ def _unstack(t):
     return jax.tree.map(lambda x: x[0], t), jax.tree.map(lambda x: x[1], t)
 
 
+def random_shift(key: jax.Array, images: jax.Array, pad: int) -> jax.Array:
+    """DrQ's random shift (Kostrikov et al. 2020): each image of ``images`` (B, H, W, C) padded
+    by ``pad`` pixels on every side with its edge pixels, then cropped back to (H, W) at an
+    offset drawn uniformly from {0..2 pad}^2 for that image alone. Same dtype (uint8 stays uint8);
+    ``pad`` 0 returns ``images``."""
+    if pad == 0:
+        return images
+    b, h, w, c = images.shape
+    padded = jnp.pad(images, ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
+    offsets = jax.random.randint(key, (b, 2), 0, 2 * pad + 1)
+    crop = lambda img, off: jax.lax.dynamic_slice(img, (off[0], off[1], 0), (h, w, c))
+    return jax.vmap(crop)(padded, offsets)
+
+
 def _twin_mse(q, target):
     """sum over the two heads of mean_B (Q_i - y)^2; q (2, B), target (B,)."""
     return jnp.sum(jnp.mean(jnp.square(q - target[None]), axis=-1))
@@ -188,6 +206,7 @@ class Agent:
     # one vmap over the two stacked critics (half the matmul launches; the same updates);
     # images: each (observation, goal) pair through an encoder in one call (`encode_pair`)
     fuse_critics: bool = True
+    image_shift: int = 0  # images: DrQ random-shift pad of every image an update reads (0: off)
 
     @property
     def q_min(self) -> float:
@@ -456,6 +475,16 @@ class Agent:
         obs_rank = 1 + (len(self.image_shape) if self.is_image else 1)
         chex.assert_rank([batch.obs, batch.reward], [obs_rank, 1])
         k_critic, k_actor, k_graph = jax.random.split(key, 3)
+        if self.is_image and self.image_shift > 0:
+            # folded, not split, so the other keys (and so the TD3 / SAC noise) stay as without
+            ks = jax.random.split(jax.random.fold_in(key, 0x5EED), 6)
+            shift = lambda k, x: random_shift(k, x, self.image_shift)
+            batch = batch.replace(obs=shift(ks[0], batch.obs),
+                                  next_obs=shift(ks[1], batch.next_obs),
+                                  goal=shift(ks[2], batch.goal))
+            graph_batch = graph_batch.replace(obs=shift(ks[3], graph_batch.obs),
+                                              next_obs=shift(ks[4], graph_batch.next_obs),
+                                              goal=shift(ks[5], graph_batch.goal))
         norm = lambda x: self.normalise_obs(state.norm, x)
         o, g, o2 = norm(batch.obs), norm(batch.goal), norm(batch.next_obs)
 
@@ -607,7 +636,7 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                encoder_features: int = 50, encoder_filters: int = 32,
                encoder_strides: Sequence[int] = (2, 2, 2, 1),
                fuse_critics: bool | None = None, activation_dtype: str = "float32",
-               conv_dtype: str = "float32") -> Agent:
+               conv_dtype: str = "float32", image_shift: int = 0) -> Agent:
     """Build a TD3 or SAC agent; actor and critics share `hidden` (paper: 3 x 256).
 
     ``image_shape`` (H, W, C): observations are uint8 images of that shape (``obs_size`` must be
@@ -620,7 +649,8 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
     ("float32" or "bfloat16"): the computation dtype of the actor's and critics' hidden layers
     (``networks.MLP``); parameters, optimiser state, output layers, losses and TD targets stay
     float32. ``conv_dtype`` (the same names; images only): the computation dtype of the
-    critic encoders' convolutions (``networks.PixelEncoder``).
+    critic encoders' convolutions (``networks.PixelEncoder``). ``image_shift`` (images only;
+    0 off): DrQ's random shift by up to that many pixels on every image an update reads.
 
     Raises ValueError naming the field for an unknown kind or a bad size, bound or interval.
     """
@@ -667,6 +697,10 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if not strides or any(not isinstance(v, int) or v <= 0 for v in strides):
             raise ValueError(f"encoder_strides must be positive ints, got {strides!r}")
+        if (not isinstance(image_shift, int) or isinstance(image_shift, bool) or image_shift < 0
+                or 2 * image_shift >= min(image_shape[:2])):
+            raise ValueError(f"image_shift must be an int in [0, {min(image_shape[:2]) // 2}), "
+                             f"got {image_shift!r}")
         critic = EncodedTwinCritic(hidden, encoder_features, encoder_filters, strides, dtype,
                                    jnp.dtype(conv_dtype))
         features, normalize_obs = encoder_features, False
@@ -676,4 +710,4 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                  normalize_obs=normalize_obs, actor=actor, critic=critic,
                  image_shape=image_shape, features=features,
                  fuse_critics=(jax.default_backend() != "cpu") if fuse_critics is None
-                 else bool(fuse_critics))
+                 else bool(fuse_critics), image_shift=image_shift if image_shape else 0)

@@ -98,6 +98,12 @@ class Config:
     # a -Viz trainer step is bound by its two conv updates (H100, session 37: 2.25 ms the
     # agent's, 1.15 ms the VQ-VAE's, 3.40 ms an env step), and they run float32 / TF32 kernels.
     conv_dtype: str = "float32"
+    # image envs (ours; static): DrQ's random shift (Kostrikov et al. 2020) on every image an
+    # agent update reads (observations, next observations, goals of both critics' batches):
+    # edge-pad by this many pixels, crop back at a random offset per image; 0 (default): off,
+    # the images as rendered. Why: DrQ found pixel actor-critics learn far faster with it; the
+    # -Viz runs without it (sessions 37-38) had not reached the goal by 115k env steps.
+    image_shift: int = 0
     # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)
     encoder_features: int = 50
     encoder_filters: int = 32
@@ -473,6 +479,12 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
          "must be " + " or ".join(repr(d) for d in ACTIVATION_DTYPES))
     need(cfg.conv_dtype == "float32" or is_image_env(cfg.env), "conv_dtype",
          f"only image envs (-Viz) have convolutions; env {cfg.env!r} has none")
+    need(isinstance(cfg.image_shift, int) and not isinstance(cfg.image_shift, bool)
+         and cfg.image_shift >= 0, "image_shift", "must be an int >= 0")
+    need(cfg.image_shift == 0 or is_image_env(cfg.env), "image_shift",
+         f"only image envs (-Viz) have images to shift; env {cfg.env!r} has none")
+    need(not is_image_env(cfg.env) or 2 * cfg.image_shift < cfg.image_size, "image_shift",
+         f"must be below half the image side ({cfg.image_size} pixels)")
     if cfg.matmul_precision == "tf32":
         import jax  # only the backend's name: nothing is traced
         need(jax.default_backend() != "cpu", "matmul_precision",

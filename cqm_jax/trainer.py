@@ -811,7 +811,8 @@ def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:
                        encoder_filters=cfg.encoder_filters,
                        encoder_strides=tuple(cfg.encoder_strides),
                        fuse_critics={"on": True, "off": False}.get(cfg.fuse_critics),
-                       activation_dtype=cfg.activation_dtype, conv_dtype=cfg.conv_dtype)
+                       activation_dtype=cfg.activation_dtype, conv_dtype=cfg.conv_dtype,
+                       image_shift=cfg.image_shift)
     if image:
         buffer = make_image_buffer(cfg.buffer_size, env.horizon, shape, env.state_size,
                                    env.action_size)

@@ -203,6 +203,60 @@ def test_update_encodes_each_observation_goal_pair_in_one_pass(image_agent, monk
     assert shapes == ([(2, 8) + IMG] * 6 if fuse else [(8,) + IMG] * 12), shapes
 
 
+def test_random_shift_crops_the_edge_padded_image_at_one_offset_per_image():
+    from cqm_jax.agents import random_shift
+    pad, (h, w) = 2, IMG[:2]
+    imgs = jax.random.randint(jax.random.key(5), (200,) + IMG, 0, 256).astype(jnp.uint8)
+    out = np.asarray(jax.jit(random_shift, static_argnums=2)(jax.random.key(6), imgs, pad))
+    assert out.shape == imgs.shape and out.dtype == np.uint8
+    padded = np.pad(np.asarray(imgs), ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
+    seen = set()
+    for i in range(len(out)):
+        hits = [(dy, dx) for dy in range(2 * pad + 1) for dx in range(2 * pad + 1)
+                if np.array_equal(out[i], padded[i, dy:dy + h, dx:dx + w])]
+        assert len(hits) == 1, (i, hits)  # random images: exactly one crop matches
+        seen.add(hits[0])
+    assert len(seen) >= 20  # offsets drawn per image over all 25 (200 draws)
+    assert random_shift(jax.random.key(6), imgs, 0) is imgs
+
+
+def test_image_shift_shifts_what_the_update_reads_and_nothing_else(image_agent):
+    """With ``image_shift`` the update reads shifted images; the shift key is folded out of the
+    update's key, so on images that no shift changes (one colour each: edge padding repeats it)
+    the update is the one without (to float rounding: the two programs compile apart), and on
+    textured images it is not."""
+    import dataclasses
+    agent, st = image_agent
+    from cqm_jax.baseline import default_baseline_hparams
+    from cqm_jax.buffer import Batch
+    hp = default_baseline_hparams("td3")
+    k = jax.random.split(jax.random.key(7), 5)
+
+    def updated(ag, img):
+        batch = Batch(obs=img(k[0]), action=jnp.zeros((8, 2)), next_obs=img(k[1]),
+                      goal=img(k[2]), reward=-jnp.ones(8))
+        new, _ = jax.jit(lambda s: ag.update(s, batch, batch, k[3], hp, jnp.int32(0)))(st)
+        return jax.tree.leaves((new.critic_params, new.graph_params, new.actor_params))
+
+    flat = lambda kk: jnp.broadcast_to(jax.random.randint(kk, (8, 1, 1, 3), 0, 256),
+                                       (8,) + IMG).astype(jnp.uint8)
+    textured = lambda kk: jax.random.randint(kk, (8,) + IMG, 0, 256).astype(jnp.uint8)
+    shifted = dataclasses.replace(agent, image_shift=2)
+    gap = lambda a, b: max(float(np.max(np.abs(np.asarray(x) - np.asarray(y))))
+                           for x, y in zip(a, b))
+    same, apart = (gap(updated(agent, im), updated(shifted, im)) for im in (flat, textured))
+    assert same < 1e-6 and apart > 1e-4, (same, apart)
+    with pytest.raises(ValueError, match="image_shift"):
+        make_agent("td3", int(np.prod(IMG)), 2, [-1, -1], [1, 1], hidden=(16, 16),
+                   image_shape=IMG, image_shift=IMG[0] // 2)
+
+
+def test_config_image_shift_reaches_the_agent(trainer, env):
+    from cqm_jax.trainer import make_train
+    assert trainer.agent.image_shift == 0 == CFG.image_shift  # off unless asked for
+    assert make_train(CFG.replace(image_shift=3), env, 1).agent.image_shift == 3
+
+
 def test_conv_dtype_bfloat16_runs_the_encoder_convolutions_in_bfloat16(trainer, env):
     """``conv_dtype`` bfloat16: every convolution of the image critic (forward and backward)
     takes bfloat16 operands and nothing else does; parameters keep their float32 values (the
@@ -353,7 +407,8 @@ def test_kde_space_reads_the_images_states_pixels_or_encodings(env):
 @pytest.mark.parametrize("field,value", [("goal_noise", 2.0), ("image_size", 20),
                                          ("kde_space", "raw"),
                                          ("landmarks", "replay"), ("vq_buffer_size", 5000),
-                                         ("horizon", -1), ("conv_dtype", "float16")])
+                                         ("horizon", -1), ("conv_dtype", "float16"),
+                                         ("image_shift", 999), ("image_shift", -2)])
 def test_bad_image_config_names_field_and_value(field, value):
     bad = CFG.replace(**{field: value})
     with pytest.raises(ValueError, match=rf"{field}:.*{value!r}"):

@@ -401,6 +401,8 @@ def main():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from cqm_jax.plots import save_png
     n = len(labels)
     cols = min(n, 4)
     r = (n + cols - 1) // cols
@@ -431,7 +433,7 @@ def main():
     fig.suptitle(f"{cfg.env} at {int(state.env_steps):,} env steps: geodesic from start "
                  f"(colour), Eq. 5 picks (rings)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(os.path.join(out_dir, "diag.png"), dpi=100)
+    save_png(fig, os.path.join(out_dir, "diag.png"), 100)
     print(f"{'member':>28} nodes reach maxgeo near_final picks_to_final plan_ok wps alpha kl")
     for row in rows:
         print(f"{row['member']:>28} {row['nodes']:5d} {row['reachable']:5d} "

@@ -32,6 +32,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from benchmarks.results_io import load_run  # noqa: E402
+from cqm_jax.plots import save_png  # noqa: E402
 from cqm_jax.train import steps_to_success  # noqa: E402
 
 PANELS = [("success_any", "success (final goal)"),
@@ -131,7 +132,7 @@ def draw(runs, view, out=None):
         table(os.path.basename(run_dir.rstrip("/")), cfg, rows)
     fig.tight_layout()
     out = out or os.path.join(runs[0], default)
-    fig.savefig(out, dpi=110)
+    save_png(fig, out, 110)
     print(f"wrote {out}")
 
 

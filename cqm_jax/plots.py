@@ -12,6 +12,32 @@ from matplotlib.patches import Rectangle  # noqa: E402
 from envs_mjx import maze as maze_lib  # noqa: E402
 
 
+def save_png(fig, path: str, dpi: int = 110) -> None:
+    """``fig`` as a 256-colour palette PNG (median cut, no dithering): about a third of the
+    bytes of matplotlib's RGBA PNG for these line and scatter plots, mean error under one
+    level of 255. Why: every file in the repository travels with each GPU call, under a
+    64 MiB limit the figures of benchmarks/results were filling (19 MB in session 38)."""
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    buf.seek(0)
+    with Image.open(buf) as im:
+        palette_png(im).save(path, format="PNG", optimize=True)
+
+
+def palette_png(im):
+    """A PIL image as 256 palette colours (median cut, no dithering); palette images as they are."""
+    from PIL import Image
+
+    if im.mode == "P":
+        return im
+    return im.convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT,
+                                      dither=Image.Dither.NONE)
+
+
 def plot_curves(rows: list[dict], labels: list[str], path: str) -> None:
     """Success, curriculum-goal distance, alpha, graph size and (rows that have it) the share
     of evaluation episodes whose final goal the graph plan reaches, against env steps, one
@@ -35,7 +61,7 @@ def plot_curves(rows: list[dict], labels: list[str], path: str) -> None:
     if len(labels) <= 8:
         axes[0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_png(fig, path, 110)
     plt.close(fig)
 
 
@@ -71,7 +97,7 @@ def plot_graph(spec, nodes_xy, node_mask, edge_dist, goals_xy, goal_is_final, fi
     ax.legend(fontsize=7, loc="upper right")
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_png(fig, path, 110)
     plt.close(fig)
 
 
@@ -109,5 +135,5 @@ def plot_curriculum_images(goal_images, goal_is_final, start_image, waypoint_ima
     fig.suptitle(f"{title}\ncurriculum goals (top); a planned route to the final goal "
                  "(bottom)", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_png(fig, path, 110)
     plt.close(fig)

@@ -54,3 +54,40 @@ def test_by_group_command_draws_and_prints_every_group(tmp_path):
                           str(tmp_path), "--by-group"], capture_output=True, text=True, check=True)
     assert "| full |" in out.stdout and "| no_planning |" in out.stdout
     assert (tmp_path / "groups.png").stat().st_size > 0
+
+
+def test_figures_are_palette_pngs_close_to_the_rgb_drawing(tmp_path):
+    """``plots.save_png`` writes 256-colour palette PNGs: smaller than matplotlib's own, the
+    same drawing to within a level on average; ``shrink_pngs`` brings an RGBA PNG to the same
+    form once and then leaves it alone."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from PIL import Image
+
+    from cqm_jax.plots import save_png
+    import shrink_pngs
+
+    fig, ax = plt.subplots(figsize=(4, 3))
+    x = np.linspace(0, 10, 200)
+    for k in range(6):
+        ax.plot(x, np.sin(x + k), lw=1.2, label=f"seed{k}")
+    ax.scatter(x[::10], np.cos(x[::10]), c=x[::10], cmap="viridis")
+    ax.legend(fontsize=6)
+    rgba, pal = tmp_path / "rgba.png", tmp_path / "pal.png"
+    fig.savefig(rgba, dpi=110)
+    save_png(fig, str(pal), 110)
+    plt.close(fig)
+    with Image.open(pal) as p, Image.open(rgba) as r:
+        assert p.mode == "P" and p.size == r.size
+        a = np.asarray(r.convert("RGB"), np.int32)
+        b = np.asarray(p.convert("RGB"), np.int32)
+    err = np.abs(a - b).max(-1)
+    assert err.mean() < 1.0 and np.mean(err > 16) < 0.01, (err.mean(), np.mean(err > 16))
+    assert pal.stat().st_size < 0.7 * rgba.stat().st_size
+    before, after = shrink_pngs.shrink(str(rgba))
+    assert after < before and rgba.stat().st_size == after
+    with Image.open(rgba) as r2:
+        assert r2.mode == "P"
+    assert shrink_pngs.shrink(str(rgba)) == (after, after)  # palette already: left alone

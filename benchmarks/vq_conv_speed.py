@@ -29,6 +29,13 @@ median of ``--repeats`` timed calls after a warm-up; lower + compile timed apart
                          the Dense layers float32); ``agent_bf16conv`` stacks pairs as ``agent``
   agent_bf16conv_shift4  ``agent_bf16conv`` with ``image_shift`` 4 (DrQ's random shift on every
                          image the update reads, session 38): what the shift costs
+  *_matmul               the piece with ``conv_impl`` "matmul" (session 38: every convolution
+                         as strided slices and one matmul, ``networks.MatmulConv``, the same
+                         parameters): vmapped over ``--members`` these are batched matmuls, where
+                         ``nn.Conv``'s become grouped convolutions (session 35: 9.5-14x one
+                         member for 4); ``enc_matmul``, ``agent_matmul``,
+                         ``agent_bf16conv_matmul``, ``vq_subpixel_matmul``,
+                         ``vq_subpixel_bf16conv_matmul``
 Prints a table (ms per step of all members together, and per member) and writes the JSON with
 ``--out`` (a Markdown table beside it).
 """
@@ -45,7 +52,8 @@ from benchmarks.results_io import save_results  # noqa: E402
 
 PIECES = ("vq_transpose", "vq_subpixel", "vq_transpose_bf16", "vq_subpixel_bf16", "enc", "enc_bf16",
           "agent", "agent_unpaired", "vq_subpixel_bf16conv", "enc_bf16conv", "agent_bf16conv",
-          "agent_bf16conv_shift4")
+          "agent_bf16conv_shift4", "enc_matmul", "agent_matmul", "agent_bf16conv_matmul",
+          "vq_subpixel_matmul", "vq_subpixel_bf16conv_matmul")
 
 
 def build(piece: str, members: int, batch: int, steps: int, image: int):
@@ -62,6 +70,7 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
 
     shape = (image, image, 3)
     conv_dtype = "bfloat16" if "_bf16conv" in piece else "float32"
+    conv_impl = "matmul" if piece.endswith("_matmul") else "xla"
     keys = jax.random.split(jax.random.key(0), members)
     imgs = jax.random.randint(jax.random.key(1), (members, 4 * batch) + shape, 0, 256
                               ).astype(jnp.uint8)
@@ -72,7 +81,7 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
     if piece.startswith("vq_"):
         upsample = piece.split("_")[1]
         vq = make_vqvae(image * image * 3, 128, 32, encoder="conv", image_shape=shape,
-                        upsample=upsample, conv_dtype=conv_dtype)
+                        upsample=upsample, conv_dtype=conv_dtype, conv_impl=conv_impl)
         state = jax.vmap(vq.init)(keys)
 
         def step(s, pool, kk):
@@ -81,7 +90,8 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
     elif piece.startswith("agent"):
         agent = make_agent("td3", image * image * 3, 2, [-1.0, -1.0], [1.0, 1.0],
                            image_shape=shape, fuse_critics=piece != "agent_unpaired",
-                           conv_dtype=conv_dtype, image_shift=4 if piece.endswith("_shift4") else 0)
+                           conv_dtype=conv_dtype, image_shift=4 if piece.endswith("_shift4") else 0,
+                           conv_impl=conv_impl)
         state = jax.vmap(agent.init)(keys)
         hp = default_baseline_hparams("td3")
 
@@ -96,7 +106,7 @@ def build(piece: str, members: int, batch: int, steps: int, image: int):
             s, m = agent.update(s, batch_at(pool, k1), batch_at(pool, k2), k3, hp)
             return s, m["critic_loss"]
     else:
-        enc = PixelEncoder(50, 32, (2, 2, 2, 1), jnp.dtype(conv_dtype))
+        enc = PixelEncoder(50, 32, (2, 2, 2, 1), jnp.dtype(conv_dtype), conv_impl)
         opt = optax.adam(3e-4)
         params = jax.vmap(lambda k: enc.init(k, jnp.zeros((1,) + shape, jnp.uint8)))(keys)
         state = (params, jax.vmap(opt.init)(params))

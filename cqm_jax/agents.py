@@ -73,7 +73,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from cqm_jax.config import ACTIVATION_DTYPES  # names of the hidden layers' dtypes (networks.MLP)
+from cqm_jax.config import ACTIVATION_DTYPES, CONV_IMPLS  # dtype and conv_impl names
 from cqm_jax.networks import (
     MLP,
     DeterministicActor,
@@ -636,7 +636,8 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                encoder_features: int = 50, encoder_filters: int = 32,
                encoder_strides: Sequence[int] = (2, 2, 2, 1),
                fuse_critics: bool | None = None, activation_dtype: str = "float32",
-               conv_dtype: str = "float32", image_shift: int = 0) -> Agent:
+               conv_dtype: str = "float32", image_shift: int = 0,
+               conv_impl: str = "xla") -> Agent:
     """Build a TD3 or SAC agent; actor and critics share `hidden` (paper: 3 x 256).
 
     ``image_shape`` (H, W, C): observations are uint8 images of that shape (``obs_size`` must be
@@ -651,6 +652,8 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
     float32. ``conv_dtype`` (the same names; images only): the computation dtype of the
     critic encoders' convolutions (``networks.PixelEncoder``). ``image_shift`` (images only;
     0 off): DrQ's random shift by up to that many pixels on every image an update reads.
+    ``conv_impl`` (images only): "xla" (``nn.Conv``) or "matmul" (``networks.MatmulConv``,
+    the same parameters; vmapped over members it is a batched matmul, not a grouped conv).
 
     Raises ValueError naming the field for an unknown kind or a bad size, bound or interval.
     """
@@ -701,8 +704,10 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                 or 2 * image_shift >= min(image_shape[:2])):
             raise ValueError(f"image_shift must be an int in [0, {min(image_shape[:2]) // 2}), "
                              f"got {image_shift!r}")
+        if conv_impl not in CONV_IMPLS:
+            raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {conv_impl!r}")
         critic = EncodedTwinCritic(hidden, encoder_features, encoder_filters, strides, dtype,
-                                   jnp.dtype(conv_dtype))
+                                   jnp.dtype(conv_dtype), conv_impl)
         features, normalize_obs = encoder_features, False
     return Agent(kind=kind, obs_size=obs_size, action_size=action_size, action_low=low,
                  action_high=high, hidden=hidden, gamma=float(gamma), actor_every=actor_every,

@@ -37,6 +37,8 @@ MATMUL_PRECISIONS = {"default": None, "bf16": "BF16_BF16_F32", "tf32": "TF32_TF3
                      "f32": "F32_F32_F32"}
 # activation_dtype names (agents.make_agent maps them to jnp dtypes)
 ACTIVATION_DTYPES = ("float32", "bfloat16")
+# conv_impl names (networks.conv2d: nn.Conv, or networks.MatmulConv)
+CONV_IMPLS = ("xla", "matmul")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,6 +106,13 @@ class Config:
     # the images as rendered. Why: DrQ found pixel actor-critics learn far faster with it; the
     # -Viz runs without it (sessions 37-38) had not reached the goal by 115k env steps.
     image_shift: int = 0
+    # image envs (ours; static): how every convolution runs, "xla" (nn.Conv, cuDNN on GPUs) or
+    # "matmul" (networks.MatmulConv: strided slices and one matmul, the same parameters). Why:
+    # vmapped over members with their own kernels, nn.Conv becomes a grouped convolution that
+    # cost 9.5-14x one member for 4 members on an H200 (session 35), so image members run one
+    # after another (member_map "auto"); as matmuls they vmap into batched matmuls. "matmul"
+    # with member_map "vmap" is the pair to time (benchmarks/vq_conv_speed.py *_matmul).
+    conv_impl: str = "xla"
     # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)
     encoder_features: int = 50
     encoder_filters: int = 32
@@ -479,6 +488,12 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
          "must be " + " or ".join(repr(d) for d in ACTIVATION_DTYPES))
     need(cfg.conv_dtype == "float32" or is_image_env(cfg.env), "conv_dtype",
          f"only image envs (-Viz) have convolutions; env {cfg.env!r} has none")
+    need(cfg.conv_impl in CONV_IMPLS, "conv_impl",
+         "must be " + " or ".join(repr(d) for d in CONV_IMPLS))
+    need(cfg.conv_impl == "xla" or is_image_env(cfg.env), "conv_impl",
+         f"only image envs (-Viz) have convolutions; env {cfg.env!r} has none")
+    need(cfg.conv_impl == "xla" or cfg.vq_upsample == "subpixel", "conv_impl",
+         "'matmul' needs vq_upsample 'subpixel' (transposed convolutions stay nn's)")
     need(isinstance(cfg.image_shift, int) and not isinstance(cfg.image_shift, bool)
          and cfg.image_shift >= 0, "image_shift", "must be an int >= 0")
     need(cfg.image_shift == 0 or is_image_env(cfg.env), "image_shift",

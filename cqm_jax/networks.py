@@ -17,6 +17,10 @@ space) and works on any number of leading batch dimensions: `nn.Dense` acts on t
 - `EncodedTwinCritic` (image envs): a `PixelEncoder` and a `TwinCritic` on `(enc(o), enc(g), a)`;
   `encode` and `q` are separate methods so a caller can encode each image once and reuse the
   features for many pairs (landmark graphs) or for the actor (which reads them detached).
+- `MatmulConv` (ours; ``conv_impl="matmul"``): `nn.Conv`'s "SAME" 2-D convolution with the same
+  parameters, computed as strided slices and one matmul, so that `vmap` over members with
+  their own kernels becomes a batched matmul instead of the grouped convolution XLA makes of a
+  vmapped `nn.Conv` (9.5-14x one member's cost for 4 members on an H200, session 35).
 """
 
 from __future__ import annotations
@@ -28,6 +32,8 @@ import distrax
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+
+from cqm_jax.config import CONV_IMPLS  # conv2d's implementations
 
 # Log-std range of SAC's Gaussian before the tanh (the usual SAC bounds).
 LOG_STD_MIN = -5.0
@@ -176,24 +182,87 @@ class TanhGaussianActor(nn.Module):
         return jnp.tanh(dist.distribution.loc)
 
 
+
+
+def same_pads(size: Sequence[int], kernel: Sequence[int], strides: Sequence[int]):
+    """``lax``'s "SAME" padding ((low, high) per spatial dim) and the output size."""
+    pads = jax.lax.padtype_to_pads(tuple(size), tuple(kernel), tuple(strides), "SAME")
+    out = tuple(-(-n // s) for n, s in zip(size, strides))
+    return pads, out
+
+
+def conv_as_matmul(x, kernel, strides: Sequence[int]):
+    """``lax.conv_general_dilated(x, kernel, strides, "SAME")`` for NHWC ``x`` (B, H, W, Cin)
+    and HWIO ``kernel`` (kh, kw, Cin, Cout): the kh * kw strided views of the padded input side
+    by side on the channel axis (ordered (dy, dx, c), as ``kernel`` reshapes), times the kernel
+    as one (kh * kw * Cin, Cout) matrix."""
+    kh, kw, cin, cout = kernel.shape
+    (pt, pb), (pl, pr) = same_pads(x.shape[1:3], (kh, kw), strides)[0]
+    (ho, wo), (sh, sw) = same_pads(x.shape[1:3], (kh, kw), strides)[1], tuple(strides)
+    xp = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
+    b = x.shape[0]
+    views = [jax.lax.slice(xp, (0, dy, dx, 0), (b, dy + (ho - 1) * sh + 1, dx + (wo - 1) * sw + 1,
+                                                 cin), (1, sh, sw, 1))
+             for dy in range(kh) for dx in range(kw)]
+    patches = jnp.concatenate(views, axis=-1)  # (B, ho, wo, kh * kw * cin)
+    return patches @ kernel.reshape(kh * kw * cin, cout)
+
+
+class MatmulConv(nn.Module):
+    """A 2-D "SAME" convolution with ``nn.Conv``'s parameters (``kernel`` (kh, kw, Cin, Cout),
+    LeCun-normal; ``bias`` zeros; the same init for the same key and module name) and its dtype
+    rule (inputs, kernel and bias cast to ``dtype``), computed by `conv_as_matmul`. Any number
+    of leading batch dims (flattened for the convolution, as ``nn.Conv`` does)."""
+
+    features: int
+    kernel_size: Sequence[int]
+    strides: Sequence[int] = (1, 1)
+    dtype: Any = None
+    kernel_init: Any = nn.initializers.lecun_normal()
+    bias_init: Any = nn.initializers.zeros_init()
+
+    @nn.compact
+    def __call__(self, x):
+        kernel = self.param("kernel", self.kernel_init,
+                            tuple(self.kernel_size) + (x.shape[-1], self.features), jnp.float32)
+        bias = self.param("bias", self.bias_init, (self.features,), jnp.float32)
+        x, kernel, bias = nn.dtypes.promote_dtype(x, kernel, bias, dtype=self.dtype)
+        lead = x.shape[:-3]
+        y = conv_as_matmul(x.reshape((-1,) + x.shape[-3:]), kernel, tuple(self.strides))
+        return (y + bias).reshape(lead + y.shape[1:])
+
+
+def conv2d(impl: str, features: int, kernel_size, strides, dtype, name: str | None = None):
+    """A "SAME" 2-D convolution layer: ``nn.Conv`` (``impl`` "xla") or `MatmulConv` ("matmul"),
+    the same parameters either way (pass ``name`` to keep them under ``nn.Conv``'s auto name)."""
+    if impl == "xla":
+        return nn.Conv(features, tuple(kernel_size), strides=tuple(strides), padding="SAME",
+                       dtype=dtype, name=name)
+    if impl == "matmul":
+        return MatmulConv(features, tuple(kernel_size), tuple(strides), dtype, name=name)
+    raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {impl!r}")
+
+
 class PixelEncoder(nn.Module):
     """DrQ / SAC-AE style conv encoder: (..., H, W, C) uint8 -> (..., features) in [-1, 1].
 
     ``conv_dtype``: the convolutions' computation dtype (bfloat16: inputs, kernels and
     activations of the conv layers in bfloat16; parameters stay float32, and the flatten, the
-    Dense, LayerNorm and tanh run in float32 on the convs' output cast back)."""
+    Dense, LayerNorm and tanh run in float32 on the convs' output cast back). ``conv_impl``:
+    "xla" (``nn.Conv``) or "matmul" (`MatmulConv`, the same parameters)."""
 
     features: int = 50
     filters: int = 32
     strides: Sequence[int] = (2, 2, 2, 1)
     conv_dtype: Any = jnp.float32
+    conv_impl: str = "xla"
 
     @nn.compact
     def __call__(self, images):
         x = (images.astype(jnp.float32) / 255.0 - 0.5).astype(self.conv_dtype)
-        for s in self.strides:
-            x = nn.relu(nn.Conv(self.filters, (3, 3), strides=(s, s), padding="SAME",
-                                dtype=self.conv_dtype)(x))
+        for i, s in enumerate(self.strides):
+            x = nn.relu(conv2d(self.conv_impl, self.filters, (3, 3), (s, s), self.conv_dtype,
+                               name=f"Conv_{i}")(x))
         x = x.astype(jnp.float32).reshape(x.shape[:-3] + (-1,))
         return jnp.tanh(nn.LayerNorm()(nn.Dense(self.features)(x)))
 
@@ -207,10 +276,11 @@ class EncodedTwinCritic(nn.Module):
     strides: Sequence[int] = (2, 2, 2, 1)
     dtype: Any = jnp.float32  # the Q heads' hidden layers
     conv_dtype: Any = jnp.float32  # the encoder's convolutions (PixelEncoder)
+    conv_impl: str = "xla"  # the encoder's convolutions: nn.Conv or MatmulConv
 
     def setup(self):
         self.encoder = PixelEncoder(self.features, self.filters, tuple(self.strides),
-                                    self.conv_dtype)
+                                    self.conv_dtype, self.conv_impl)
         self.heads = TwinCritic(tuple(self.hidden), self.dtype)
 
     def encode(self, images):

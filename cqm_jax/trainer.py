@@ -812,12 +812,13 @@ def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:
                        encoder_strides=tuple(cfg.encoder_strides),
                        fuse_critics={"on": True, "off": False}.get(cfg.fuse_critics),
                        activation_dtype=cfg.activation_dtype, conv_dtype=cfg.conv_dtype,
-                       image_shift=cfg.image_shift)
+                       image_shift=cfg.image_shift, conv_impl=cfg.conv_impl)
     if image:
         buffer = make_image_buffer(cfg.buffer_size, env.horizon, shape, env.state_size,
                                    env.action_size)
         vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, encoder="conv",
-                        image_shape=shape, upsample=cfg.vq_upsample, conv_dtype=cfg.conv_dtype)
+                        image_shape=shape, upsample=cfg.vq_upsample, conv_dtype=cfg.conv_dtype,
+                        conv_impl=cfg.conv_impl)
     else:
         buffer = make_buffer(cfg.buffer_size, env.horizon, env.observation_size, env.action_size)
         vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, cfg.vq_hidden)

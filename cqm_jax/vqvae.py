@@ -29,8 +29,8 @@ import numpy as np
 import optax
 from flax import struct
 
-from cqm_jax.config import ACTIVATION_DTYPES  # the dtype names (float32, bfloat16)
-from cqm_jax.networks import MLP
+from cqm_jax.config import ACTIVATION_DTYPES, CONV_IMPLS  # the dtype and conv_impl names
+from cqm_jax.networks import MLP, conv2d
 
 
 class ConvEncoder(nn.Module):
@@ -38,13 +38,14 @@ class ConvEncoder(nn.Module):
     convolutions' computation dtype (parameters float32; the Dense runs in float32)."""
     out: int
     conv_dtype: Any = jnp.float32
+    conv_impl: str = "xla"  # nn.Conv, or networks.MatmulConv (the same parameters)
 
     @nn.compact
     def __call__(self, x):
         x = x.astype(self.conv_dtype)
-        for ch in (32, 64, 64, 128):
-            x = nn.relu(nn.Conv(ch, (4, 4), strides=(2, 2), padding="SAME",
-                                dtype=self.conv_dtype)(x))
+        for i, ch in enumerate((32, 64, 64, 128)):
+            x = nn.relu(conv2d(self.conv_impl, ch, (4, 4), (2, 2), self.conv_dtype,
+                               name=f"Conv_{i}")(x))
         return nn.Dense(self.out)(x.astype(jnp.float32).reshape(x.shape[:-3] + (-1,)))
 
 
@@ -72,6 +73,7 @@ class ConvDecoder(nn.Module):
     image_shape: tuple[int, int, int]
     upsample: str = "transpose"
     conv_dtype: Any = jnp.float32
+    conv_impl: str = "xla"  # the sub-pixel path's convolutions (transposed ones are nn's)
 
     @nn.compact
     def __call__(self, z):
@@ -83,8 +85,8 @@ class ConvDecoder(nn.Module):
                 x = nn.ConvTranspose(ch, (4, 4), strides=(2, 2), padding="SAME",
                                      dtype=self.conv_dtype)(x)
             else:
-                x = depth_to_space(nn.Conv(4 * ch, (3, 3), padding="SAME",
-                                           dtype=self.conv_dtype)(x), 2)
+                x = depth_to_space(conv2d(self.conv_impl, 4 * ch, (3, 3), (1, 1),
+                                          self.conv_dtype, name=f"Conv_{i}")(x), 2)
             if i < 3:
                 x = nn.relu(x)
         return x.astype(jnp.float32)
@@ -342,11 +344,13 @@ def make_vqvae(obs_size: int, num_codes: int = 128, code_dim: int = 64,
                image_shape: tuple[int, int, int] | None = None,
                normalizer: str = "running", obs_shift=None, obs_scale=None,
                min_std: float = 1e-3, upsample: str = "transpose",
-               conv_dtype: str = "float32") -> VQVAE:
+               conv_dtype: str = "float32", conv_impl: str = "xla") -> VQVAE:
     """Build a VQ-VAE (Sec. 4.1): k = ``num_codes`` codes of dim ``code_dim`` (paper: 128 x 64
     for states, latent 32 for images); MLP ``hidden`` layers or the small conv net, whose
     decoder upsamples by ``upsample`` (``ConvDecoder``) and whose convolutions compute in
-    ``conv_dtype`` ("float32" or "bfloat16"; the codebook, distances and losses stay float32)."""
+    ``conv_dtype`` ("float32" or "bfloat16"; the codebook, distances and losses stay float32)
+    and run as ``conv_impl`` ("xla": ``nn.Conv``; "matmul": ``networks.MatmulConv``, the same
+    parameters, with the "subpixel" decoder only)."""
     for name, val in (("obs_size", obs_size), ("num_codes", num_codes), ("code_dim", code_dim)):
         if int(val) < 1:
             raise ValueError(f"{name} must be >= 1, got {val}")
@@ -355,6 +359,11 @@ def make_vqvae(obs_size: int, num_codes: int = 128, code_dim: int = 64,
     if conv_dtype not in ACTIVATION_DTYPES:
         raise ValueError("conv_dtype must be " + " or ".join(repr(d) for d in ACTIVATION_DTYPES)
                          + f", got {conv_dtype!r}")
+    if conv_impl not in CONV_IMPLS:
+        raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {conv_impl!r}")
+    if conv_impl == "matmul" and encoder == "conv" and upsample != "subpixel":
+        raise ValueError(f"conv_impl 'matmul' needs upsample 'subpixel' (transposed "
+                         f"convolutions stay nn.ConvTranspose), got upsample {upsample!r}")
     if not 0.0 <= decay < 1.0:
         raise ValueError(f"decay must be in [0, 1), got {decay}")
     if eps <= 0 or commitment < 0:
@@ -375,7 +384,8 @@ def make_vqvae(obs_size: int, num_codes: int = 128, code_dim: int = 64,
         obs_shape, normalizer = tuple(int(s) for s in image_shape), "image"
         obs_shift, obs_scale = 127.5, 127.5
         cd = jnp.dtype(conv_dtype)
-        enc, dec = ConvEncoder(code_dim, cd), ConvDecoder(obs_shape, upsample, cd)
+        enc = ConvEncoder(code_dim, cd, conv_impl)
+        dec = ConvDecoder(obs_shape, upsample, cd, conv_impl)
     else:
         raise ValueError(f"encoder must be 'mlp' or 'conv', got {encoder!r}")
     if normalizer == "fixed":

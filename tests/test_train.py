@@ -819,6 +819,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(conv_dtype="bfloat16"), "conv_dtype", "bfloat16"),  # a state env has no convolutions
     (dict(image_shift=2), "image_shift", "2"),  # nor images to shift
     (dict(image_shift=-1), "image_shift", "-1"),
+    (dict(conv_impl="matmul"), "conv_impl", "matmul"),  # a state env has no convolutions
     (dict(sac_init_alpha=0.0), "sac_init_alpha", "0.0"),
     (dict(max_waypoints=1), "max_waypoints", "1"),
     (dict(agent="ppo"), "agent", "ppo"),

@@ -251,10 +251,49 @@ def test_image_shift_shifts_what_the_update_reads_and_nothing_else(image_agent):
                    image_shape=IMG, image_shift=IMG[0] // 2)
 
 
-def test_config_image_shift_reaches_the_agent(trainer, env):
+def test_config_image_shift_and_conv_impl_reach_the_agent_and_vq(trainer, env):
     from cqm_jax.trainer import make_train
     assert trainer.agent.image_shift == 0 == CFG.image_shift  # off unless asked for
-    assert make_train(CFG.replace(image_shift=3), env, 1).agent.image_shift == 3
+    assert trainer.agent.critic.conv_impl == "xla" == trainer.vq.encoder_net.conv_impl
+    tr = make_train(CFG.replace(image_shift=3, conv_impl="matmul"), env, 1)
+    assert tr.agent.image_shift == 3
+    assert tr.agent.critic.conv_impl == tr.vq.encoder_net.conv_impl == "matmul"
+    assert tr.vq.decoder_net.conv_impl == "matmul"
+
+
+def test_matmul_convs_give_the_image_agent_the_same_update(image_agent):
+    """``conv_impl="matmul"``: the image agent's parameters are those of "xla" and its update
+    agrees to float rounding (through Adam's first step, to a fraction of the step); vmapped
+    over members it has no convolution, where "xla" has grouped ones."""
+    agent, st = image_agent
+    from cqm_jax.baseline import default_baseline_hparams
+    from cqm_jax.buffer import Batch
+    hp = default_baseline_hparams("td3")
+    k = jax.random.split(jax.random.key(8), 4)
+    img = lambda kk: jax.random.randint(kk, (8,) + IMG, 0, 256).astype(jnp.uint8)
+    batch = Batch(obs=img(k[0]), action=jnp.zeros((8, 2)), next_obs=img(k[1]), goal=img(k[2]),
+                  reward=-jnp.ones(8))
+    mm = make_agent("td3", int(np.prod(IMG)), 2, [-1, -1], [1, 1], hidden=(16, 16),
+                    image_shape=IMG, encoder_features=8, encoder_filters=8,
+                    encoder_strides=(2, 2), conv_impl="matmul")
+    st_mm = mm.init(jax.random.key(0))
+    jax.tree.map(np.testing.assert_array_equal, st.critic_params, st_mm.critic_params)
+    np.testing.assert_allclose(agent.embed(st, batch.obs), mm.embed(st_mm, batch.obs),
+                               rtol=1e-5, atol=1e-5)
+    upd = lambda ag, s: jax.jit(lambda s: ag.update(s, batch, batch, k[3], hp, jnp.int32(0)))(s)
+    (new, m), (new_mm, m_mm) = upd(agent, st), upd(mm, st_mm)
+    np.testing.assert_allclose(m["critic_loss"], m_mm["critic_loss"], rtol=1e-4)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=0, atol=2e-4),
+                 new.critic_params, new_mm.critic_params)
+    members = lambda ag: jax.vmap(ag.init)(jax.random.split(jax.random.key(9), 2))
+    convs = {}
+    for name, ag in (("xla", agent), ("matmul", mm)):
+        jaxpr = jax.make_jaxpr(jax.vmap(lambda s: ag.update(s, batch, batch, k[3], hp,
+                                                             jnp.int32(0), static_actor=True)))(
+            members(ag))
+        convs[name] = [e.params["feature_group_count"] * e.params["batch_group_count"]
+                       for e in eqns(jaxpr) if e.primitive.name == "conv_general_dilated"]
+    assert convs["xla"] and max(convs["xla"]) > 1 and convs["matmul"] == [], convs
 
 
 def test_conv_dtype_bfloat16_runs_the_encoder_convolutions_in_bfloat16(trainer, env):
@@ -408,10 +447,17 @@ def test_kde_space_reads_the_images_states_pixels_or_encodings(env):
                                          ("kde_space", "raw"),
                                          ("landmarks", "replay"), ("vq_buffer_size", 5000),
                                          ("horizon", -1), ("conv_dtype", "float16"),
-                                         ("image_shift", 999), ("image_shift", -2)])
+                                         ("image_shift", 999), ("image_shift", -2),
+                                         ("conv_impl", "fft")])
 def test_bad_image_config_names_field_and_value(field, value):
     bad = CFG.replace(**{field: value})
     with pytest.raises(ValueError, match=rf"{field}:.*{value!r}"):
+        config_lib.validate(bad, 20)
+
+
+def test_matmul_convs_need_the_subpixel_decoder():
+    bad = CFG.replace(conv_impl="matmul", vq_upsample="transpose")
+    with pytest.raises(ValueError, match=r"conv_impl: 'matmul' needs vq_upsample 'subpixel'"):
         config_lib.validate(bad, 20)
 
 

@@ -184,6 +184,62 @@ def test_conv_dtype_bfloat16_runs_every_convolution_in_bfloat16():
                  params["bfloat16"])
 
 
+@pytest.mark.parametrize("kernel,stride,size", [(3, 1, 8), (3, 2, 8), (4, 2, 8), (3, 2, 7),
+                                                (4, 2, 5)])
+def test_matmul_conv_is_nn_conv(kernel, stride, size):
+    """``MatmulConv`` has ``nn.Conv``'s parameters (same tree, same init under the same name)
+    and computes its "SAME" convolution (odd sizes too), with leading batch dims, and the
+    same gradients; it contains no convolution."""
+    import flax.linen as nn
+
+    from cqm_jax.networks import MatmulConv
+    x = jax.random.normal(jax.random.PRNGKey(2), (2, 3, size, size, 5))
+    ref, mm = (nn.Conv(6, (kernel, kernel), strides=(stride, stride), padding="SAME"),
+               MatmulConv(6, (kernel, kernel), (stride, stride)))
+    p_ref, p_mm = ref.init(jax.random.PRNGKey(0), x), mm.init(jax.random.PRNGKey(0), x)
+    jax.tree.map(np.testing.assert_array_equal, p_ref, p_mm)
+    p = jax.tree.map(lambda v: v + 0.1, p_ref)  # a non-zero bias as well
+    np.testing.assert_allclose(mm.apply(p, x), ref.apply(p, x), rtol=2e-5, atol=2e-5)
+    grad = lambda m: jax.grad(lambda q, y: jnp.sum(jnp.sin(m.apply(q, y))), (0, 1))(p, x)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4),
+                 grad(mm), grad(ref))
+    assert not [e for e in eqns(jax.make_jaxpr(lambda q: mm.apply(q, x))(p))
+                if e.primitive.name == "conv_general_dilated"]
+
+
+def test_vqvae_with_matmul_convs_is_the_nn_conv_vqvae_and_vmaps_without_grouped_convs():
+    """``conv_impl="matmul"``: the same parameters and, to float rounding, the same update as
+    "xla"; vmapped over members with their own kernels the "xla" update has grouped
+    convolutions (one group per member, what made 4 members cost 9.5x one on an H200) and the
+    "matmul" one has no convolution at all."""
+    imgs = jax.random.randint(jax.random.PRNGKey(1), (2, 16, 16, 3), 0, 256).astype(jnp.uint8)
+    out, jaxprs = {}, {}
+    for impl in ("xla", "matmul"):
+        vq = make_vqvae(16 * 16 * 3, num_codes=4, code_dim=8, encoder="conv",
+                        image_shape=(16, 16, 3), upsample="subpixel", conv_impl=impl)
+        state = vq.init(jax.random.PRNGKey(0))
+        new, m = jax.jit(lambda s: vq.update(s, imgs, 1e-3))(state)
+        out[impl] = (state.params, new.params, m["loss"], vq.reconstruct(state, imgs))
+        states = jax.vmap(vq.init)(jax.random.split(jax.random.PRNGKey(3), 3))
+        jaxprs[impl] = jax.make_jaxpr(jax.vmap(lambda s: vq.update(s, imgs, 1e-3)))(states)
+    jax.tree.map(np.testing.assert_array_equal, out["xla"][0], out["matmul"][0])
+    for a, b in ((out["xla"][2], out["matmul"][2]), (out["xla"][3], out["matmul"][3])):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-3)  # loss; reconstruction in 0..255
+    # Adam's first step is lr * g / |g| per parameter: where g is ~0 rounding moves it, so the
+    # updated parameters agree to a fifth of the step (lr 1e-3), not to float rounding
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=0, atol=2e-4),
+                 out["xla"][1], out["matmul"][1])
+    groups = [e.params["feature_group_count"] * e.params["batch_group_count"]
+              for e in eqns(jaxprs["xla"]) if e.primitive.name == "conv_general_dilated"]
+    assert groups and max(groups) > 1, groups
+    assert not [e for e in eqns(jaxprs["matmul"]) if e.primitive.name == "conv_general_dilated"]
+    with pytest.raises(ValueError, match="conv_impl 'matmul' needs upsample 'subpixel'"):
+        make_vqvae(768, encoder="conv", image_shape=(16, 16, 3), upsample="transpose",
+                   conv_impl="matmul")
+    with pytest.raises(ValueError, match="conv_impl must be one of"):
+        make_vqvae(768, encoder="conv", image_shape=(16, 16, 3), conv_impl="fft")
+
+
 def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="upsample must be 'transpose' or 'subpixel', got 'nearest'"):
         make_vqvae(12, encoder="conv", image_shape=(16, 16, 3), upsample="nearest")

@@ -73,7 +73,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from cqm_jax.config import ACTIVATION_DTYPES, CONV_IMPLS  # dtype and conv_impl names
+from cqm_jax.config import ACTIVATION_DTYPES, CONV_IMPLS, resolve_conv_impl
 from cqm_jax.networks import (
     MLP,
     DeterministicActor,
@@ -637,7 +637,7 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
                encoder_strides: Sequence[int] = (2, 2, 2, 1),
                fuse_critics: bool | None = None, activation_dtype: str = "float32",
                conv_dtype: str = "float32", image_shift: int = 0,
-               conv_impl: str = "xla") -> Agent:
+               conv_impl: str = "auto") -> Agent:
     """Build a TD3 or SAC agent; actor and critics share `hidden` (paper: 3 x 256).
 
     ``image_shape`` (H, W, C): observations are uint8 images of that shape (``obs_size`` must be
@@ -653,7 +653,8 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
     critic encoders' convolutions (``networks.PixelEncoder``). ``image_shift`` (images only;
     0 off): DrQ's random shift by up to that many pixels on every image an update reads.
     ``conv_impl`` (images only): "xla" (``nn.Conv``) or "matmul" (``networks.MatmulConv``,
-    the same parameters; vmapped over members it is a batched matmul, not a grouped conv).
+    the same parameters; vmapped over members it is a batched matmul, not a grouped conv) or
+    "auto" (default: "matmul" on a CPU backend, else "xla"; ``config.resolve_conv_impl``).
 
     Raises ValueError naming the field for an unknown kind or a bad size, bound or interval.
     """
@@ -707,7 +708,7 @@ def make_agent(kind: str, obs_size: int, action_size: int, action_low, action_hi
         if conv_impl not in CONV_IMPLS:
             raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {conv_impl!r}")
         critic = EncodedTwinCritic(hidden, encoder_features, encoder_filters, strides, dtype,
-                                   jnp.dtype(conv_dtype), conv_impl)
+                                   jnp.dtype(conv_dtype), resolve_conv_impl(conv_impl))
         features, normalize_obs = encoder_features, False
     return Agent(kind=kind, obs_size=obs_size, action_size=action_size, action_low=low,
                  action_high=high, hidden=hidden, gamma=float(gamma), actor_every=actor_every,

@@ -37,8 +37,18 @@ MATMUL_PRECISIONS = {"default": None, "bf16": "BF16_BF16_F32", "tf32": "TF32_TF3
                      "f32": "F32_F32_F32"}
 # activation_dtype names (agents.make_agent maps them to jnp dtypes)
 ACTIVATION_DTYPES = ("float32", "bfloat16")
-# conv_impl names (networks.conv2d: nn.Conv, or networks.MatmulConv)
-CONV_IMPLS = ("xla", "matmul")
+# conv_impl names (networks.conv2d: nn.Conv, or networks.MatmulConv; "auto": resolve_conv_impl)
+CONV_IMPLS = ("auto", "xla", "matmul")
+
+
+def resolve_conv_impl(name: str) -> str:
+    """``conv_impl`` "auto": "matmul" on a CPU backend (2-core CPU, session 38: 16-28x faster
+    than XLA's CPU convolutions for one -Viz member), "xla" elsewhere (not timed on a GPU yet);
+    other names as they are."""
+    if name != "auto":
+        return name
+    import jax  # the backend's name only: nothing is traced
+    return "matmul" if jax.default_backend() == "cpu" else "xla"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,7 +122,9 @@ class Config:
     # cost 9.5-14x one member for 4 members on an H200 (session 35), so image members run one
     # after another (member_map "auto"); as matmuls they vmap into batched matmuls. "matmul"
     # with member_map "vmap" is the pair to time (benchmarks/vq_conv_speed.py *_matmul).
-    conv_impl: str = "xla"
+    # "auto" (default): "matmul" on CPUs, where XLA's convolutions were 16-28x slower for one
+    # member (session 38), "xla" on GPUs (unmeasured there); resolve_conv_impl.
+    conv_impl: str = "auto"
     # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)
     encoder_features: int = 50
     encoder_filters: int = 32
@@ -490,7 +502,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
          f"only image envs (-Viz) have convolutions; env {cfg.env!r} has none")
     need(cfg.conv_impl in CONV_IMPLS, "conv_impl",
          "must be " + " or ".join(repr(d) for d in CONV_IMPLS))
-    need(cfg.conv_impl == "xla" or is_image_env(cfg.env), "conv_impl",
+    need(cfg.conv_impl in ("auto", "xla") or is_image_env(cfg.env), "conv_impl",
          f"only image envs (-Viz) have convolutions; env {cfg.env!r} has none")
     need(cfg.conv_impl == "xla" or cfg.vq_upsample == "subpixel", "conv_impl",
          "'matmul' needs vq_upsample 'subpixel' (transposed convolutions stay nn's)")

@@ -33,8 +33,6 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from cqm_jax.config import CONV_IMPLS  # conv2d's implementations
-
 # Log-std range of SAC's Gaussian before the tanh (the usual SAC bounds).
 LOG_STD_MIN = -5.0
 LOG_STD_MAX = 2.0
@@ -240,7 +238,8 @@ def conv2d(impl: str, features: int, kernel_size, strides, dtype, name: str | No
                        dtype=dtype, name=name)
     if impl == "matmul":
         return MatmulConv(features, tuple(kernel_size), tuple(strides), dtype, name=name)
-    raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {impl!r}")
+    raise ValueError(f"conv_impl must be 'xla' or 'matmul' here (resolve 'auto' first), "
+                     f"got {impl!r}")
 
 
 class PixelEncoder(nn.Module):

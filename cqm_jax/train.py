@@ -75,7 +75,7 @@ FIELD_HELP = {
     "fuse_critics": "agent + graph critic TD steps as one vmap (state envs), (obs, goal) pairs through one encoder call (image envs); same updates: auto (GPU on, CPU off), on, off",
     "matmul_precision": "networks' matmuls/convs: default (JAX's), bf16 (bf16 in, f32 accumulate), tf32 (GPU only), f32 (true float32); ours",
     "activation_dtype": "actor/critic hidden layers after the first: float32, or bfloat16 (params, Adam, first/output layers, losses stay float32); ours",
-    "conv_impl": "image envs: how convolutions run, xla (nn.Conv) or matmul (strided slices + one matmul, the same parameters; vmaps over members as batched matmuls); ours",
+    "conv_impl": "image envs: how convolutions run, auto (matmul on CPUs, xla elsewhere), xla (nn.Conv) or matmul (strided slices + one matmul, the same parameters; vmaps over members as batched matmuls); ours",
     "image_shift": "image envs: DrQ random shift, pixels of edge padding before a random crop of every image an agent update reads (0: off); ours",
     "conv_dtype": "image envs: every convolution's computation dtype (critic encoders, conv VQ-VAE): float32, or bfloat16 (params, Adam, Dense layers, codebook, losses stay float32); ours",
     "max_nodes": "landmark graph capacity (paper 300)",

@@ -29,7 +29,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from cqm_jax.config import ACTIVATION_DTYPES, CONV_IMPLS  # the dtype and conv_impl names
+from cqm_jax.config import ACTIVATION_DTYPES, CONV_IMPLS, resolve_conv_impl
 from cqm_jax.networks import MLP, conv2d
 
 
@@ -344,13 +344,14 @@ def make_vqvae(obs_size: int, num_codes: int = 128, code_dim: int = 64,
                image_shape: tuple[int, int, int] | None = None,
                normalizer: str = "running", obs_shift=None, obs_scale=None,
                min_std: float = 1e-3, upsample: str = "transpose",
-               conv_dtype: str = "float32", conv_impl: str = "xla") -> VQVAE:
+               conv_dtype: str = "float32", conv_impl: str = "auto") -> VQVAE:
     """Build a VQ-VAE (Sec. 4.1): k = ``num_codes`` codes of dim ``code_dim`` (paper: 128 x 64
     for states, latent 32 for images); MLP ``hidden`` layers or the small conv net, whose
     decoder upsamples by ``upsample`` (``ConvDecoder``) and whose convolutions compute in
     ``conv_dtype`` ("float32" or "bfloat16"; the codebook, distances and losses stay float32)
     and run as ``conv_impl`` ("xla": ``nn.Conv``; "matmul": ``networks.MatmulConv``, the same
-    parameters, with the "subpixel" decoder only)."""
+    parameters, with the "subpixel" decoder only; "auto": "matmul" on a CPU backend with the
+    sub-pixel decoder, else "xla", ``config.resolve_conv_impl``)."""
     for name, val in (("obs_size", obs_size), ("num_codes", num_codes), ("code_dim", code_dim)):
         if int(val) < 1:
             raise ValueError(f"{name} must be >= 1, got {val}")
@@ -361,6 +362,8 @@ def make_vqvae(obs_size: int, num_codes: int = 128, code_dim: int = 64,
                          + f", got {conv_dtype!r}")
     if conv_impl not in CONV_IMPLS:
         raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {conv_impl!r}")
+    if conv_impl == "auto":
+        conv_impl = resolve_conv_impl("auto") if upsample == "subpixel" else "xla"
     if conv_impl == "matmul" and encoder == "conv" and upsample != "subpixel":
         raise ValueError(f"conv_impl 'matmul' needs upsample 'subpixel' (transposed "
                          f"convolutions stay nn.ConvTranspose), got upsample {upsample!r}")

@@ -128,9 +128,11 @@ def test_image_buffer_keeps_states_with_images_and_rewards_from_states():
 # ---- image agent ---------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def image_agent():
+    # nn.Conv explicitly (the CPU default, "auto", is MatmulConv): the tests below read the
+    # convolutions of its jaxprs
     agent = make_agent("td3", int(np.prod(IMG)), 2, [-1, -1], [1, 1], hidden=(16, 16),
                        image_shape=IMG, encoder_features=8, encoder_filters=8,
-                       encoder_strides=(2, 2))
+                       encoder_strides=(2, 2), conv_impl="xla")
     return agent, agent.init(jax.random.key(0))
 
 
@@ -254,7 +256,13 @@ def test_image_shift_shifts_what_the_update_reads_and_nothing_else(image_agent):
 def test_config_image_shift_and_conv_impl_reach_the_agent_and_vq(trainer, env):
     from cqm_jax.trainer import make_train
     assert trainer.agent.image_shift == 0 == CFG.image_shift  # off unless asked for
-    assert trainer.agent.critic.conv_impl == "xla" == trainer.vq.encoder_net.conv_impl
+    # "auto": MatmulConv on this CPU backend, in the agent and the VQ-VAE alike
+    assert CFG.conv_impl == "auto"
+    want = config_lib.resolve_conv_impl("auto")
+    assert trainer.agent.critic.conv_impl == want == trainer.vq.encoder_net.conv_impl
+    assert want == ("matmul" if jax.default_backend() == "cpu" else "xla")
+    tr = make_train(CFG.replace(conv_impl="xla"), env, 1)
+    assert tr.agent.critic.conv_impl == tr.vq.decoder_net.conv_impl == "xla"
     tr = make_train(CFG.replace(image_shift=3, conv_impl="matmul"), env, 1)
     assert tr.agent.image_shift == 3
     assert tr.agent.critic.conv_impl == tr.vq.encoder_net.conv_impl == "matmul"
@@ -309,7 +317,7 @@ def test_conv_dtype_bfloat16_runs_the_encoder_convolutions_in_bfloat16(trainer, 
     for name in ("float32", "bfloat16"):
         agent = make_agent("td3", int(np.prod(IMG)), 2, [-1, -1], [1, 1], hidden=(16, 16),
                            image_shape=IMG, encoder_features=8, encoder_filters=8,
-                           encoder_strides=(2, 2), conv_dtype=name)
+                           encoder_strides=(2, 2), conv_dtype=name, conv_impl="xla")
         st = agent.init(jax.random.key(0))
         nets[name] = st.critic_params
         q = lambda p: agent.critic.apply(p, img, img, act)

@@ -166,7 +166,8 @@ def test_conv_dtype_bfloat16_runs_every_convolution_in_bfloat16():
     params, counts = {}, {}
     for name in ("float32", "bfloat16"):
         vq = make_vqvae(16 * 16 * 3, num_codes=4, code_dim=8, encoder="conv",
-                        image_shape=(16, 16, 3), upsample="subpixel", conv_dtype=name)
+                        image_shape=(16, 16, 3), upsample="subpixel", conv_dtype=name,
+                        conv_impl="xla")
         state = vq.init(jax.random.PRNGKey(0))
         params[name] = state.params
         jaxpr = jax.make_jaxpr(lambda s: vq.update(s, imgs, 1e-3))(state)
@@ -233,6 +234,18 @@ def test_vqvae_with_matmul_convs_is_the_nn_conv_vqvae_and_vmaps_without_grouped_
               for e in eqns(jaxprs["xla"]) if e.primitive.name == "conv_general_dilated"]
     assert groups and max(groups) > 1, groups
     assert not [e for e in eqns(jaxprs["matmul"]) if e.primitive.name == "conv_general_dilated"]
+    # bfloat16 convolutions as matmuls: the convs' dots take bfloat16 operands (4 + 4 forward)
+    vq = make_vqvae(16 * 16 * 3, num_codes=4, code_dim=8, encoder="conv", image_shape=(16, 16, 3),
+                    upsample="subpixel", conv_dtype="bfloat16", conv_impl="matmul")
+    jaxpr = jax.make_jaxpr(lambda s: vq.update(s, imgs, 1e-3))(vq.init(jax.random.PRNGKey(0)))
+    bf16_dots = [e for e in eqns(jaxpr) if e.primitive.name == "dot_general"
+                 and {v.aval.dtype for v in e.invars} == {jnp.dtype("bfloat16")}]
+    assert len(bf16_dots) >= 8, len(bf16_dots)
+    # "auto": matmul on a CPU with the sub-pixel decoder, nn.Conv with the transposed one
+    auto = lambda up: make_vqvae(768, encoder="conv", image_shape=(16, 16, 3), upsample=up)
+    assert auto("subpixel").encoder_net.conv_impl == (
+        "matmul" if jax.default_backend() == "cpu" else "xla")
+    assert auto("transpose").encoder_net.conv_impl == "xla"
     with pytest.raises(ValueError, match="conv_impl 'matmul' needs upsample 'subpixel'"):
         make_vqvae(768, encoder="conv", image_shape=(16, 16, 3), upsample="transpose",
                    conv_impl="matmul")

@@ -42,9 +42,9 @@ CONV_IMPLS = ("auto", "xla", "matmul")
 
 
 def resolve_conv_impl(name: str) -> str:
-    """``conv_impl`` "auto": "matmul" on a CPU backend (2-core CPU, session 38: 16-28x faster
-    than XLA's CPU convolutions for one -Viz member), "xla" elsewhere (not timed on a GPU yet);
-    other names as they are."""
+    """``conv_impl`` "auto": "matmul" on a CPU backend (2-core CPU, session 38: 24-30x faster
+    than XLA's CPU convolutions for one -Viz member, benchmarks/results/conv_impl_speed_cpu.md),
+    "xla" elsewhere (not timed on a GPU yet); other names as they are."""
     if name != "auto":
         return name
     import jax  # the backend's name only: nothing is traced
@@ -122,7 +122,7 @@ class Config:
     # cost 9.5-14x one member for 4 members on an H200 (session 35), so image members run one
     # after another (member_map "auto"); as matmuls they vmap into batched matmuls. "matmul"
     # with member_map "vmap" is the pair to time (benchmarks/vq_conv_speed.py *_matmul).
-    # "auto" (default): "matmul" on CPUs, where XLA's convolutions were 16-28x slower for one
+    # "auto" (default): "matmul" on CPUs, where XLA's convolutions were 24-30x slower for one
     # member (session 38), "xla" on GPUs (unmeasured there); resolve_conv_impl.
     conv_impl: str = "auto"
     # image envs (ours): the critics' conv encoder (DrQ / SAC-AE style)

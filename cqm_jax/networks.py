@@ -180,8 +180,6 @@ class TanhGaussianActor(nn.Module):
         return jnp.tanh(dist.distribution.loc)
 
 
-
-
 def same_pads(size: Sequence[int], kernel: Sequence[int], strides: Sequence[int]):
     """``lax``'s "SAME" padding ((low, high) per spatial dim) and the output size."""
     pads = jax.lax.padtype_to_pads(tuple(size), tuple(kernel), tuple(strides), "SAME")
@@ -195,8 +193,8 @@ def conv_as_matmul(x, kernel, strides: Sequence[int]):
     by side on the channel axis (ordered (dy, dx, c), as ``kernel`` reshapes), times the kernel
     as one (kh * kw * Cin, Cout) matrix."""
     kh, kw, cin, cout = kernel.shape
-    (pt, pb), (pl, pr) = same_pads(x.shape[1:3], (kh, kw), strides)[0]
-    (ho, wo), (sh, sw) = same_pads(x.shape[1:3], (kh, kw), strides)[1], tuple(strides)
+    ((pt, pb), (pl, pr)), (ho, wo) = same_pads(x.shape[1:3], (kh, kw), strides)
+    sh, sw = tuple(strides)
     xp = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
     b = x.shape[0]
     views = [jax.lax.slice(xp, (0, dy, dx, 0), (b, dy + (ho - 1) * sh + 1, dx + (wo - 1) * sw + 1,

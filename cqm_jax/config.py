@@ -504,7 +504,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
          "must be " + " or ".join(repr(d) for d in CONV_IMPLS))
     need(cfg.conv_impl in ("auto", "xla") or is_image_env(cfg.env), "conv_impl",
          f"only image envs (-Viz) have convolutions; env {cfg.env!r} has none")
-    need(cfg.conv_impl == "xla" or cfg.vq_upsample == "subpixel", "conv_impl",
+    need(cfg.conv_impl != "matmul" or cfg.vq_upsample == "subpixel", "conv_impl",
          "'matmul' needs vq_upsample 'subpixel' (transposed convolutions stay nn's)")
     need(isinstance(cfg.image_shift, int) and not isinstance(cfg.image_shift, bool)
          and cfg.image_shift >= 0, "image_shift", "must be an int >= 0")

@@ -467,6 +467,9 @@ def test_matmul_convs_need_the_subpixel_decoder():
     bad = CFG.replace(conv_impl="matmul", vq_upsample="transpose")
     with pytest.raises(ValueError, match=r"conv_impl: 'matmul' needs vq_upsample 'subpixel'"):
         config_lib.validate(bad, 20)
+    # "auto" (the default) and "xla" keep the transposed decoder on nn.ConvTranspose
+    for impl in ("auto", "xla"):
+        config_lib.validate(CFG.replace(conv_impl=impl, vq_upsample="transpose"), 20)
 
 
 # ---- end to end and resume -----------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Rewrite PNG figures as 256-colour palette PNGs (``cqm_jax.plots.palette_png``), in place.
+"""Rewrite PNG figures as 256-colour palette PNGs (``cqm_jax.plots.palette_png_bytes``), in place.
 
     python benchmarks/shrink_pngs.py                      # every tracked PNG under benchmarks/results
     python benchmarks/shrink_pngs.py a.png b.png --dry-run
@@ -15,13 +15,12 @@ them); the data files are not touched.
 from __future__ import annotations
 
 import argparse
-import io
 import os
 import subprocess
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from cqm_jax.plots import palette_png  # noqa: E402
+from cqm_jax.plots import palette_png_bytes  # noqa: E402
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 
@@ -41,9 +40,7 @@ def shrink(path: str, dry_run: bool = False) -> tuple[int, int]:
     with Image.open(path) as im:
         if im.mode == "P":
             return before, before
-        buf = io.BytesIO()
-        palette_png(im).save(buf, format="PNG", optimize=True)
-    data = buf.getvalue()
+        data = palette_png_bytes(im)
     if len(data) >= before:
         return before, before
     if not dry_run:

@@ -25,17 +25,24 @@ def save_png(fig, path: str, dpi: int = 110) -> None:
     fig.savefig(buf, format="png", dpi=dpi)
     buf.seek(0)
     with Image.open(buf) as im:
-        palette_png(im).save(path, format="PNG", optimize=True)
+        data = palette_png_bytes(im)
+    with open(path, "wb") as f:
+        f.write(data)
 
 
-def palette_png(im):
-    """A PIL image as 256 palette colours (median cut, no dithering); palette images as they are."""
+def palette_png_bytes(im) -> bytes:
+    """A PIL image as the bytes of a 256-colour palette PNG (median cut, no dithering,
+    optimised); a palette image keeps its palette."""
+    import io
+
     from PIL import Image
 
-    if im.mode == "P":
-        return im
-    return im.convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT,
-                                      dither=Image.Dither.NONE)
+    if im.mode != "P":
+        im = im.convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT,
+                                        dither=Image.Dither.NONE)
+    buf = io.BytesIO()
+    im.save(buf, format="PNG", optimize=True)
+    return buf.getvalue()
 
 
 def plot_curves(rows: list[dict], labels: list[str], path: str) -> None:

@@ -351,22 +351,22 @@ def steps_to_success(rows: list[dict], n_members: int, level: float = 0.9,
     held = [None] * n_members
     mean = mean_wall = held_mean = None
     trained_on = 0  # env steps collected before the row's iteration
-    prev = None  # (steps, vals) of the previous row with an evaluation
+    prev = None  # (steps, vals, their mean) of the previous row with an evaluation
     for r in rows:
         vals = r.get("success_any")
         steps = trained_on if eval_at_start else int(r["env_steps"])
         if vals is not None:
+            avg = sum(vals) / len(vals)
             for i, v in enumerate(vals):
                 if per[i] is None and v >= level:
                     per[i], per_wall[i] = steps, r.get("wall_s")
                 if held[i] is None and prev is not None and v >= level and prev[1][i] >= level:
                     held[i] = prev[0]
-            if mean is None and sum(vals) / len(vals) >= level:
+            if mean is None and avg >= level:
                 mean, mean_wall = steps, r.get("wall_s")
-            if (held_mean is None and prev is not None and sum(vals) / len(vals) >= level
-                    and sum(prev[1]) / len(prev[1]) >= level):
+            if held_mean is None and prev is not None and avg >= level and prev[2] >= level:
                 held_mean = prev[0]
-            prev = (steps, vals)
+            prev = (steps, vals, avg)
         trained_on = int(r["env_steps"])
     out = {f"env_steps_to_success_{level}": per, f"env_steps_to_mean_success_{level}": mean,
            f"env_steps_to_held_success_{level}": held,

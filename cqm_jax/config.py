@@ -63,6 +63,14 @@ class Config:
     iters_per_chunk: int = 10  # CQM iterations per compiled lax.scan chunk
     horizon: int = 0  # episode length; 0 keeps the env's own (the paper's)
     image_size: int = 64  # image envs (-Viz): square image side in pixels (multiple of 16)
+    # image envs (ours; static): the heading a final goal's image is rendered with, "zero"
+    # (facing +x, as the env's final_goals hold it; what sessions 35-38 ran) or "random"
+    # (uniform per episode). Why: PointNMaze-Viz's ego camera at the goal (0, 8) facing +x
+    # looks down the top corridor, an image closer in pixels to the start's own view at
+    # heading 0 than to anything the agent sees arriving (facing -x, the dead end's wall);
+    # "random" shows the goal's place from every side as the agent's images do. The success
+    # test reads the x-y only either way.
+    goal_heading: str = "zero"
     # --- agent (static)
     hidden: tuple = (256, 256, 256)
     batch_size: int = 1024
@@ -472,6 +480,9 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(cfg.horizon >= 0, "horizon", "must be >= 0 (0: the env's own)")
     need(len(cfg.encoder_strides) > 0 and all(v > 0 for v in cfg.encoder_strides),
          "encoder_strides", "needs positive strides")
+    need(cfg.goal_heading in ("zero", "random"), "goal_heading", "must be 'zero' or 'random'")
+    need(cfg.goal_heading == "zero" or is_image_env(cfg.env), "goal_heading",
+         f"only image envs (-Viz) render goal images; env {cfg.env!r} has none")
     if is_image_env(cfg.env):
         need(cfg.image_size % 16 == 0, "image_size",
              "must be a multiple of 16 (the conv VQ-VAE halves it four times)")

@@ -76,6 +76,7 @@ FIELD_HELP = {
     "matmul_precision": "networks' matmuls/convs: default (JAX's), bf16 (bf16 in, f32 accumulate), tf32 (GPU only), f32 (true float32); ours",
     "activation_dtype": "actor/critic hidden layers after the first: float32, or bfloat16 (params, Adam, first/output layers, losses stay float32); ours",
     "conv_impl": "image envs: how convolutions run, auto (matmul on CPUs, xla elsewhere), xla (nn.Conv) or matmul (strided slices + one matmul, the same parameters; vmaps over members as batched matmuls); ours",
+    "goal_heading": "image envs: heading of the final goal's rendered image, zero (facing +x) or random (uniform per episode); ours",
     "image_shift": "image envs: DrQ random shift, pixels of edge padding before a random crop of every image an agent update reads (0: off); ours",
     "conv_dtype": "image envs: every convolution's computation dtype (critic encoders, conv VQ-VAE): float32, or bfloat16 (params, Adam, Dense layers, codebook, losses stay float32); ours",
     "max_nodes": "landmark graph capacity (paper 300)",
@@ -382,6 +383,7 @@ def make_env(cfg: Config):
     kw = {}
     if config_lib.is_image_env(cfg.env):
         kw["image_size"] = cfg.image_size
+        kw["goal_heading"] = cfg.goal_heading
     if cfg.horizon:
         kw["horizon"] = cfg.horizon
     return envs_mjx.make(cfg.env, **kw)

@@ -84,13 +84,20 @@ def _with_camera(xml: str, camera: render_lib.Camera) -> str:
     return xml.replace(anchor, cam + "\n      " + anchor, 1)
 
 
+GOAL_HEADINGS = ("zero", "random")
+
+
 class VisionPointMazeEnv(XYGoalTask):
     """A point maze seen through a 64x64 camera; pure ``reset``/``step`` (jit- and vmap-able).
 
     ``camera`` is ``"ego"`` (on the agent, along its heading; ``fov_deg``, ``tilt_deg``,
     ``camera_height``) or ``"topdown"`` (orthographic over the whole maze). ``colour_walls``
     paints each wall cell its own colour (:func:`wall_colours`). ``sphere_radius`` and
-    ``arrow_scale`` size the drawn agent only. Other keyword arguments (``action_mode``,
+    ``arrow_scale`` size the drawn agent only. ``goal_heading`` (ours) is the heading the
+    final goal's image is rendered with when ``reset`` draws the goal: ``"zero"`` (facing +x,
+    as :attr:`final_goals` holds it) or ``"random"`` (uniform in [-pi, pi) per reset, so the
+    goal image shows the goal's place from any side, as the agent's own images do; the success
+    test reads the x-y only either way). Other keyword arguments (``action_mode``,
     ``physics``, ...) go to :class:`envs_mjx.point.PointMazeEnv`.
     """
 
@@ -100,7 +107,10 @@ class VisionPointMazeEnv(XYGoalTask):
                  horizon: int = 200, goal_radius: float = 0.5, image_size: int = 64,
                  fov_deg: float = 90.0, tilt_deg: float = 20.0, camera_height: float = 1.0,
                  colour_walls: bool = False, sphere_radius: float = 0.5,
-                 arrow_scale: float = 1.0, **point_kwargs):
+                 arrow_scale: float = 1.0, goal_heading: str = "zero", **point_kwargs):
+        if goal_heading not in GOAL_HEADINGS:
+            raise ValueError(f"goal_heading: must be one of {GOAL_HEADINGS}, got {goal_heading!r}")
+        self.goal_heading = goal_heading
         if camera not in ("ego", "topdown"):
             raise ValueError(f"camera: must be 'ego' or 'topdown', got {camera!r}")
         if not sphere_radius > 0:
@@ -167,9 +177,14 @@ class VisionPointMazeEnv(XYGoalTask):
 
     def reset(self, key: jax.Array, goal: jax.Array | None = None) -> VisionState:
         """Start near the origin; ``goal`` is a goal *state* (6,) or, if None, a random final
-        goal. Renders the first observation and the goal image in one (vmapped) renderer
-        call, so a traced reset holds one copy of the renderer, not two."""
+        goal (rendered at a uniform heading with ``goal_heading="random"``; a given ``goal``
+        keeps its own). Renders the first observation and the goal image in one (vmapped)
+        renderer call, so a traced reset holds one copy of the renderer, not two."""
         inner = self.inner.reset(key, goal)
+        if goal is None and self.goal_heading == "random":
+            heading = jax.random.uniform(jax.random.fold_in(key, 1), (), jnp.float32,
+                                         -jnp.pi, jnp.pi)
+            inner = inner.replace(goal=inner.goal.at[2].set(heading))
         imgs = jax.vmap(self.renderer.render)(jnp.stack([inner.qpos, inner.goal[:3]]))
         return self._wrap(inner, imgs[1], obs_image=imgs[0])
 

@@ -253,6 +253,32 @@ def test_reward_comes_from_the_underlying_state():
     assert not np.array_equal(np.asarray(s.goal), env.final_goal_images[0])
 
 
+def test_goal_heading_random_renders_the_goal_place_from_any_side():
+    env = envs_mjx.make("PointNMaze-Viz", physics=False, goal_heading="random")
+    reset, render = jax.jit(jax.vmap(env.reset)), jax.jit(env.render_state)
+    s = reset(jax.random.split(jax.random.PRNGKey(3), 16))
+    goal = np.asarray(s.goal_state)
+    np.testing.assert_array_equal(goal[:, :2], np.broadcast_to(env.final_goals[0, :2], (16, 2)))
+    np.testing.assert_array_equal(goal[:, 3:], 0.0)
+    heading = goal[:, 2]
+    assert np.all(np.abs(heading) <= np.pi) and np.ptp(heading) > np.pi  # spread, not pinned
+    np.testing.assert_array_equal(np.asarray(s.goal), np.asarray(render(s.goal_state)))
+    assert len({np.asarray(g).tobytes() for g in s.goal}) == 16  # each its own view
+    # every goal still passes the success test at the goal's x-y, whatever its heading
+    at_goal = np.zeros((16, 6), np.float32)
+    at_goal[:, :2] = env.final_goals[0, :2]
+    assert np.all(np.asarray(jax.vmap(env.goal_reached)(at_goal, s.goal_state)))
+    # a goal handed in keeps its heading; "zero" (the default) renders final_goals as they are
+    given = reset(jax.random.split(jax.random.PRNGKey(3), 2),
+                  jnp.broadcast_to(jnp.asarray(env.final_goals[0]), (2, 6)))
+    np.testing.assert_array_equal(np.asarray(given.goal_state), np.stack([env.final_goals[0]] * 2))
+    zero = envs_mjx.make("PointNMaze-Viz", physics=False)
+    s0 = jax.jit(zero.reset)(jax.random.PRNGKey(3))
+    np.testing.assert_array_equal(np.asarray(s0.goal), zero.final_goal_images[0])
+    with pytest.raises(ValueError, match="goal_heading"):
+        envs_mjx.make("PointNMaze-Viz", goal_heading="north")
+
+
 def test_bad_arguments_raise_value_errors():
     from envs_mjx import N_MAZE
     with pytest.raises(ValueError, match="camera"):

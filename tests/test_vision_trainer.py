@@ -267,6 +267,9 @@ def test_config_image_shift_and_conv_impl_reach_the_agent_and_vq(trainer, env):
     assert tr.agent.image_shift == 3
     assert tr.agent.critic.conv_impl == tr.vq.encoder_net.conv_impl == "matmul"
     assert tr.vq.decoder_net.conv_impl == "matmul"
+    from cqm_jax import train
+    assert train.make_env(CFG).goal_heading == "zero" == CFG.goal_heading
+    assert train.make_env(CFG.replace(goal_heading="random")).goal_heading == "random"
 
 
 def test_matmul_convs_give_the_image_agent_the_same_update(image_agent):

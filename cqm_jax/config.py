@@ -212,6 +212,9 @@ class Config:
     graph_every: int = 1
     top_k: int = 20
     cutoff: float = 10.0
+    # SPEC step 1's uniform x-y noise on curriculum goals. Image envs (ours; the paper's -Viz
+    # presets have none, and so do ours): a value > 0 (static switch, then traced) moves each
+    # landmark's state and renders its image there (Trainer._noisy_image_goals).
     goal_noise: float = 2.0
     eta_eps: float = 1e-3
     beta: float = -20.0
@@ -486,8 +489,6 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     if is_image_env(cfg.env):
         need(cfg.image_size % 16 == 0, "image_size",
              "must be a multiple of 16 (the conv VQ-VAE halves it four times)")
-        need(cfg.goal_noise == 0, "goal_noise",
-             "must be 0 for image envs (curriculum goals are stored images; paper: no noise)")
         need(cfg.landmarks == "codes", "landmarks",
              "must be 'codes' for image envs (the replay-landmark ablation is state-only)")
         need(cfg.vq_buffer_size <= cfg.buffer_size, "vq_buffer_size",

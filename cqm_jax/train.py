@@ -188,6 +188,11 @@ def member_points(cfg: Config, sweeps: dict[str, list[float]], ablations: bool =
         for values in itertools.product(*[sweeps[n] for n in names]):
             over = {**switches, **dict(zip(names, values))}
             config_lib.validate(cfg.replace(**over))  # each sweep value is checked like a flag
+            if (config_lib.is_image_env(cfg.env) and cfg.goal_noise == 0
+                    and over.get("goal_noise", 0) != 0):
+                raise ValueError(f"goal_noise: image envs trace the noisy-goal renderer only "
+                                 f"when the base goal_noise is > 0; set --goal-noise to one of "
+                                 f"the swept values, got {cfg.goal_noise!r}")
             tag = "/".join(t for t in (group, ",".join(f"{n}={v:g}" for n, v in zip(names, values)))
                            if t)
             points.append((tag, over))

@@ -379,10 +379,28 @@ class Trainer:
                                                             cfg.top_k, hp["reachable_only"])
         state_c, idx = jax.vmap(pick)(jax.random.split(k_pick, n), d_start)
         img_c = g.nodes[jnp.maximum(idx, 0)]
+        if cfg.goal_noise > 0:  # static (ours): the paper's -Viz curriculum goals have none
+            state_c, img_c = self._noisy_image_goals(jax.random.fold_in(key, 2), hp, state_c,
+                                                     img_c)
         use_final = ((jax.random.uniform(k_mix, (n,)) < m.alpha) | (idx < 0) | random_phase
                      | ~graph_lib.switch_on(hp["curriculum"]))
         img = jnp.where(use_final[:, None, None, None], final_img, img_c)
         return img, jnp.where(use_final[:, None], final_state, state_c), use_final
+
+    def _noisy_image_goals(self, key, hp, states, images):
+        """Curriculum-goal noise for images (ours; traced only when ``cfg.goal_noise`` > 0):
+        each landmark's x-y moves by uniform noise in +-``hp["goal_noise"]`` (SPEC step 1, as
+        for states) and its image is rendered there at the landmark's heading; a move that
+        would put the point in a wall (``env.in_free_space``) keeps the landmark as it is,
+        since a camera inside a wall shows nothing the agent could reach. Returns (states,
+        images)."""
+        env = self.env
+        noise = jax.random.uniform(key, (states.shape[0], 2), minval=-1.0, maxval=1.0)
+        moved = env.goal_noise_xy(states, noise * hp["goal_noise"])
+        ok = env.in_free_space(env.xy(moved))
+        imgs = env.render_state(moved)
+        return (jnp.where(ok[:, None], moved, states),
+                jnp.where(ok[:, None, None, None], imgs, images))
 
     def _plan_image(self, m: MemberState, hp, obs0, goal_img, goal_state):
         """Plans on embeddings; returns the plan with waypoint *images* and their states

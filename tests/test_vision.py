@@ -279,6 +279,22 @@ def test_goal_heading_random_renders_the_goal_place_from_any_side():
         envs_mjx.make("PointNMaze-Viz", goal_heading="north")
 
 
+def test_in_free_space_is_the_point_s_allowed_region():
+    env = envs_mjx.make("PointNMaze-Viz", physics=False)
+    xy = np.array([[0, 0], [4, 0], [8, 8], [0, 8], [1.5, 0], [1.7, 0],  # free (open to +x)
+                   [0, 1.5], [0, 1.7], [4, 4], [-1.7, 0], [-5, 0], [12, 0]], np.float32)
+    want = [True, True, True, True, True, True, True, False, False, False, False, False]
+    np.testing.assert_array_equal(np.asarray(env.in_free_space(xy)), want)
+    np.testing.assert_array_equal(np.asarray(env.in_free_space(xy.reshape(3, 4, 2))),
+                                  np.reshape(want, (3, 4)))
+    # random points: allowed exactly when the point env's own wall rule lets it stand there
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-2.5, 10.5, (2000, 2)).astype(np.float32)
+    box_free = ~np.any([env.spec.is_wall_at(pts[:, 0] + dx, pts[:, 1] + dy)
+                        for dx in (-0.4, 0.4) for dy in (-0.4, 0.4)], axis=0)
+    np.testing.assert_array_equal(np.asarray(env.in_free_space(pts)), box_free)
+
+
 def test_bad_arguments_raise_value_errors():
     from envs_mjx import N_MAZE
     with pytest.raises(ValueError, match="camera"):

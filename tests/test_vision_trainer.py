@@ -453,8 +453,52 @@ def test_kde_space_reads_the_images_states_pixels_or_encodings(env):
     assert abs(got["latent"] - want_px) > 1e-3 * abs(want_px)
 
 
+def test_image_goal_noise_moves_landmarks_within_free_space_and_renders_them(trainer, env,
+                                                                           monkeypatch):
+    """``goal_noise`` > 0 for images (ours): each landmark state's x-y moves by at most the noise,
+    its image is the render of the moved state, a move into a wall keeps the landmark; the
+    renderer enters the traced goal choice only when the config's goal_noise is > 0."""
+    n = 48
+    states = _disc_states(jax.random.key(20), jnp.array([4.0, 0.0]), n, 1.5)  # bottom corridor
+    images = env.render_state(states)  # eager: one call
+    noisy = jax.jit(trainer._noisy_image_goals)
+    got_s, got_i = noisy(jax.random.key(21), {"goal_noise": jnp.float32(2.0)}, states, images)
+    got_s, st = np.asarray(got_s), np.asarray(states)
+    moved = np.any(got_s[:, :2] != st[:, :2], axis=1)
+    assert 0 < moved.sum() < n  # some moves stay in the corridor, some would enter a wall
+    assert np.all(np.abs(got_s[:, :2] - st[:, :2]) <= 2.0 + 1e-6)
+    np.testing.assert_array_equal(got_s[:, 2:], st[:, 2:])  # heading and velocities kept
+    assert np.all(np.asarray(env.in_free_space(got_s[:, :2])))
+    np.testing.assert_array_equal(np.asarray(got_i), np.asarray(env.render_state(got_s)))
+    np.testing.assert_array_equal(np.asarray(got_i)[~moved], np.asarray(images)[~moved])
+    same_s, _ = noisy(jax.random.key(21), {"goal_noise": jnp.float32(0.0)}, states, images)
+    np.testing.assert_array_equal(np.asarray(same_s), st)
+
+    calls = []
+
+    def traced_calls(tr):
+        calls.clear()
+        hp = jax.tree.map(lambda x: jnp.asarray(x)[0], train.members_of(tr.cfg, {})[1])
+        m = jax.eval_shape(tr.init_member, jax.random.key(0))
+        s0 = jax.eval_shape(jax.vmap(env.reset), jax.random.split(jax.random.key(1), CFG.num_envs))
+        jax.eval_shape(lambda mm, s: tr._choose_goals_image(mm, jax.random.key(2), hp, s,
+                                                            jnp.zeros(CFG.num_envs, bool)), m, s0)
+        return len(calls)
+
+    orig = type(trainer)._noisy_image_goals
+    monkeypatch.setattr(type(trainer), "_noisy_image_goals",
+                        lambda self, *a: calls.append(1) or orig(self, *a))
+    assert traced_calls(trainer) == 0
+    assert traced_calls(shared_make_train(CFG.replace(goal_noise=2.0), env, 1)) == 1
+    # sweeping it on from a base of 0 would leave the renderer out: refused, field and value named
+    with pytest.raises(ValueError, match=r"goal_noise:.*0\.0"):
+        train.member_points(CFG, {"goal_noise": [0.0, 2.0]})
+    assert len(train.member_points(CFG.replace(goal_noise=2.0), {"goal_noise": [0.0, 2.0]})) == 2
+
+
 # ---- validation ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("field,value", [("goal_noise", 2.0), ("image_size", 20),
+@pytest.mark.parametrize("field,value", [("goal_noise", -1.0), ("image_size", 20),
+                                         ("goal_heading", "up"),
                                          ("kde_space", "raw"),
                                          ("landmarks", "replay"), ("vq_buffer_size", 5000),
                                          ("horizon", -1), ("conv_dtype", "float16"),

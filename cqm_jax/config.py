@@ -66,10 +66,11 @@ class Config:
     # image envs (ours; static): the heading a final goal's image is rendered with, "zero"
     # (facing +x, as the env's final_goals hold it; what sessions 35-38 ran) or "random"
     # (uniform per episode). Why: PointNMaze-Viz's ego camera at the goal (0, 8) facing +x
-    # looks down the top corridor, an image closer in pixels to the start's own view at
-    # heading 0 than to anything the agent sees arriving (facing -x, the dead end's wall);
-    # "random" shows the goal's place from every side as the agent's images do. The success
-    # test reads the x-y only either way.
+    # looks back down the top corridor, while the agent arrives facing -x, at the dead end's
+    # wall; that view is the more ambiguous one (44 % of its 16 nearest views by pixels lie
+    # within 2 of the goal, 85 % for the goal at uniform headings; session 39,
+    # benchmarks/results/goal_view_ambiguity_pointn_viz_cpu.md). "random" shows the goal's
+    # place from every side as the agent's images do. The success test reads the x-y only.
     goal_heading: str = "zero"
     # --- agent (static)
     hidden: tuple = (256, 256, 256)

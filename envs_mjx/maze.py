@@ -55,19 +55,21 @@ class MazeSpec:
         i0, j0 = self.start_cell
         return float((j - j0) * self.scale), float((i - i0) * self.scale)
 
-    def cell_of(self, x, y):
-        """(row, col) of the cell containing world point(s) (x, y); may fall outside the grid."""
+    def cell_of(self, x, y, xp=np):
+        """(row, col) of the cell containing world point(s) (x, y); may fall outside the grid.
+        ``xp`` is the array module (``jax.numpy`` inside traced code)."""
         i0, j0 = self.start_cell
-        col = np.floor(np.asarray(x) / self.scale + 0.5).astype(int) + j0
-        row = np.floor(np.asarray(y) / self.scale + 0.5).astype(int) + i0
+        col = xp.floor(xp.asarray(x) / self.scale + 0.5).astype(int) + j0
+        row = xp.floor(xp.asarray(y) / self.scale + 0.5).astype(int) + i0
         return row, col
 
-    def is_wall_at(self, x, y) -> np.ndarray:
-        """True where world point(s) lie inside a wall cell (outside the grid counts as wall)."""
-        row, col = self.cell_of(x, y)
+    def is_wall_at(self, x, y, xp=np):
+        """True where world point(s) lie inside a wall cell (outside the grid counts as wall);
+        ``xp`` as in :meth:`cell_of`."""
+        row, col = self.cell_of(x, y, xp)
         rows, cols = self.shape
         inside = (row >= 0) & (row < rows) & (col >= 0) & (col < cols)
-        free = self.free[np.clip(row, 0, rows - 1), np.clip(col, 0, cols - 1)]
+        free = xp.asarray(self.free)[xp.clip(row, 0, rows - 1), xp.clip(col, 0, cols - 1)]
         return ~(inside & free)
 
     @property

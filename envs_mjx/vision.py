@@ -167,17 +167,9 @@ class VisionPointMazeEnv(XYGoalTask):
         """True where the point could stand at ``xy`` (..., 2): the square of half-side
         ``margin`` around it lies in free cells (the wall rule keeps the point's centre
         ``AGENT_RADIUS`` from every wall face, i.e. out of the wall cells grown by it)."""
-        spec = self.spec
-        free = jnp.asarray(spec.free)
-        rows, cols = spec.shape
-        i0, j0 = spec.start_cell
         offs = margin * jnp.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]], jnp.float32)
-        p = jnp.asarray(xy, jnp.float32)[..., None, :] + offs  # (..., 4, 2)
-        col = jnp.floor(p[..., 0] / spec.scale + 0.5).astype(jnp.int32) + j0
-        row = jnp.floor(p[..., 1] / spec.scale + 0.5).astype(jnp.int32) + i0
-        inside = (row >= 0) & (row < rows) & (col >= 0) & (col < cols)
-        ok = inside & free[jnp.clip(row, 0, rows - 1), jnp.clip(col, 0, cols - 1)]
-        return jnp.all(ok, axis=-1)
+        p = jnp.asarray(xy, jnp.float32)[..., None, :] + offs  # (..., 4, 2) the square's corners
+        return ~jnp.any(self.spec.is_wall_at(p[..., 0], p[..., 1], xp=jnp), axis=-1)
 
     @functools.cached_property
     def final_goal_images(self) -> np.ndarray:

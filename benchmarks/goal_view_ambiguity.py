@@ -33,21 +33,8 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from benchmarks.render_throughput import free_states  # noqa: E402
 from benchmarks.results_io import save_results  # noqa: E402
-
-
-def sample_states(spec, n: int, rng: np.random.Generator, margin: float = 0.5) -> np.ndarray:
-    """(n, 6) point states uniform over the free cells (``margin`` from each cell's edge),
-    heading uniform in [-pi, pi), velocities 0."""
-    cells = [(i, j) for i in range(spec.shape[0]) for j in range(spec.shape[1])
-             if spec.free[i, j]]
-    pick = rng.integers(0, len(cells), n)
-    centre = np.array([spec.cell_center(*cells[c]) for c in pick], np.float32)
-    half = spec.scale / 2 - margin
-    out = np.zeros((n, 6), np.float32)
-    out[:, :2] = centre + rng.uniform(-half, half, (n, 2))
-    out[:, 2] = rng.uniform(-np.pi, np.pi, n)
-    return out
 
 
 def features(imgs: np.ndarray, pool: int) -> np.ndarray:
@@ -105,7 +92,7 @@ def main(argv=None):
                                for i in range(0, len(states), chunk)])
 
     t0 = time.time()
-    view_states = sample_states(spec, args.views, rng)
+    view_states = free_states(env, args.views, args.seed)
     views = render_all(view_states)
     goal_xy = np.asarray(env.final_goals[0, :2], np.float32)
     q_goal0 = np.asarray(env.final_goals[:1], np.float32)
@@ -115,13 +102,13 @@ def main(argv=None):
     render_s = time.time() - t0
     print(f"{args.views} views rendered in {render_s:.1f} s")
 
-    sets = {"goal_heading0": (q_goal0, None), "goal_random": (q_rand, None),
-            "anywhere": (view_states[q_any_idx], q_any_idx)}
+    sets = {"goal_heading0": (q_goal0, render_all(q_goal0), None),
+            "goal_random": (q_rand, render_all(q_rand), None),
+            "anywhere": (view_states[q_any_idx], views[q_any_idx], q_any_idx)}
     rows = []
     for feat_name, pool in (("pixels", 0), (f"pooled{args.pool}", args.pool)):
         fv = features(views, pool)
-        for qname, (qstates, excl) in sets.items():
-            qimgs = views[excl] if excl is not None else render_all(qstates)
+        for qname, (qstates, qimgs, excl) in sets.items():
             idx = nearest(features(qimgs, pool), fv, args.k, excl)
             nb_xy = view_states[idx][..., :2]  # (q, k, 2)
             q_xy = np.broadcast_to(qstates[:, None, :2], nb_xy.shape)

@@ -86,6 +86,13 @@ class Config:
     # the paper's HER). A still agent's future goals are all reached at once, so they teach
     # standing still; cqm_jax/buffer.py's module doc has the rule. Static (sets shapes).
     her_redraw_reached: int = 0
+    # The goal a non-relabelled agent sample keeps (ours; static): "conditioned" = the goal the
+    # agent acted on at that step (with planning, the waypoint it chased), what the state
+    # buffer has always stored; "task" = the episode's task goal (curriculum or final goal),
+    # what the image buffer stores (docs/VISION.md "Buffer"); "auto" = conditioned for state
+    # envs, task for image envs. "task" on a state env asks whether the image buffer's choice
+    # slows the agent (session 40).
+    stored_goal: str = "auto"
     # how each iteration's agent updates decide the actor step (same updates either way):
     # "unrolled" scans blocks of actor_every updates, the actor fixed at trace time; "cond" uses
     # a lax.cond per update. H200, PointNMaze: 0.375 vs 0.552 ms per update
@@ -481,6 +488,11 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
         need(getattr(cfg, f) > 0, f, "must be a positive integer")
     need(cfg.random_episodes >= 0, "random_episodes", "must be >= 0")
     need(cfg.her_redraw_reached >= 0, "her_redraw_reached", "must be >= 0")
+    need(cfg.stored_goal in ("auto", "conditioned", "task"), "stored_goal",
+         "must be 'auto', 'conditioned' or 'task'")
+    need(cfg.stored_goal != "conditioned" or not is_image_env(cfg.env), "stored_goal",
+         "image envs store each episode's task goal image ('task' or 'auto'); 'conditioned' "
+         "is built for state envs only")
     need(cfg.horizon >= 0, "horizon", "must be >= 0 (0: the env's own)")
     need(len(cfg.encoder_strides) > 0 and all(v > 0 for v in cfg.encoder_strides),
          "encoder_strides", "needs positive strides")

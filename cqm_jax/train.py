@@ -59,6 +59,7 @@ FIELD_HELP = {
     "random_episodes": "initial episodes with random actions",
     "her_future_cap": "HER future window in steps (paper 150)",
     "her_redraw_reached": "redraws of a relabelled agent goal the start already reaches (0: paper)",
+    "stored_goal": "goal of a non-relabelled agent sample: conditioned (acted on at t, the waypoint), task (the episode's goal, as image buffers store), auto (state: conditioned, image: task); ours",
     "actor_lr": "actor learning rate", "critic_lr": "critic learning rate (also graph critic)",
     "tau": "Polyak rate (1 - 0.995)", "expl_noise": "TD3 Gaussian exploration noise (x a_max)",
     "random_eps": "TD3 share of uniform-random actions", "policy_noise": "TD3 target-policy noise",

@@ -492,7 +492,10 @@ class Trainer:
             buf = self.baseline.store(m.buffer, ro)
             codes = self._quantize(m.vq, ro.obs.reshape((-1,) + ro.obs.shape[2:]))
             return m.replace(buffer=buf, curriculum=curr_lib.update_counts(m.curriculum, codes))
-        buf = self.buffer.add(m.buffer, ro.obs, ro.actions, ro.goals)
+        goals = ro.goals
+        if self.cfg.stored_goal == "task":  # as image buffers store (config.stored_goal)
+            goals = jnp.broadcast_to(ro.task_goal[:, None, :], goals.shape)
+        buf = self.buffer.add(m.buffer, ro.obs, ro.actions, goals)
         vb = m.vq_buffer
         n_vq = vb.obs.shape[0]
         # more episodes than the VQ buffer holds (AntUMaze: 28 of 32): keep the last n_vq, so

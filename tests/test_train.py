@@ -589,6 +589,29 @@ def test_vq_buffer_keeps_the_last_episodes_when_an_iteration_has_more(trainer):
     assert int(out.size) == n_vq and int(out.insert_pos) == 2
 
 
+def test_stored_goal_task_stores_the_episode_goal_conditioned_the_acted_one(trainer, env):
+    """``stored_goal``: "auto" on a state env stores the goal acted on at each step (the
+    rollout's ``goals``, waypoints included); "task" stores the episode's task goal at every
+    step, as the image buffer does."""
+    from cqm_jax.baseline import Rollout
+
+    m = _member_with_full_vq_buffer(trainer)
+    n, h, d = 3, env.horizon, m.buffer.obs.shape[-1]
+    acted = jax.random.normal(jax.random.key(2), (n, h, d))
+    task = jax.random.normal(jax.random.key(3), (n, d))
+    ro = Rollout(obs=jax.random.normal(jax.random.key(4), (n, h + 1, d)),
+                 actions=jax.numpy.zeros((n, h, env.action_size)), goals=acted,
+                 task_goal=task, reached=jax.numpy.zeros((n, h), bool), goal_carry=None)
+    assert trainer.cfg.stored_goal == "auto"
+    pos = int(m.buffer.insert_pos)
+    got = np.asarray(jax.jit(trainer._store)(m, ro).buffer.goals)[pos:pos + n]
+    np.testing.assert_allclose(got, np.asarray(acted), rtol=1e-6)
+    task_trainer = make_train(CFG.replace(stored_goal="task"), env, 1)
+    got = np.asarray(jax.jit(task_trainer._store)(m, ro).buffer.goals)[pos:pos + n]
+    np.testing.assert_allclose(got, np.broadcast_to(np.asarray(task)[:, None], (n, h, d)),
+                               rtol=1e-6)
+
+
 def test_plans_and_eq5_start_from_the_start_landmark(trainer, run_a, restore):
     """``start_landmark`` on (the default): the planner and Eq. 5's geodesics take
     psi(phi(o_0)) as the start, i.e. exactly what they return off when handed psi(phi(o_0));
@@ -809,6 +832,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(batch_size=0), "batch_size", "0"),
     (dict(env_steps=-10), "env_steps", "-10"),
     (dict(her_redraw_reached=-2), "her_redraw_reached", "-2"),
+    (dict(stored_goal="waypoint"), "stored_goal", "waypoint"),
     (dict(hidden=(16, -4)), "hidden", "-4"),
     (dict(env="NoSuchMaze"), "env", "NoSuchMaze"),
     (dict(batch_size=4000), "batch_size", "4000"),  # > buffer_size 3000

@@ -499,6 +499,7 @@ def test_image_goal_noise_moves_landmarks_within_free_space_and_renders_them(tra
 # ---- validation ----------------------------------------------------------------------------------
 @pytest.mark.parametrize("field,value", [("goal_noise", -1.0), ("image_size", 20),
                                          ("goal_heading", "up"),
+                                         ("stored_goal", "conditioned"),
                                          ("kde_space", "raw"),
                                          ("landmarks", "replay"), ("vq_buffer_size", 5000),
                                          ("horizon", -1), ("conv_dtype", "float16"),

@@ -66,7 +66,8 @@ def is_image_env(env) -> bool:
 class Rollout:
     obs: jax.Array  # (E, H + 1, obs_size) o_0..o_H (images: (E, H + 1, *image_shape) uint8)
     actions: jax.Array  # (E, H, action_size)
-    goals: Any  # (E, H, obs_size) goal the agent was conditioned on at each step; None (images)
+    goals: Any  # (E, H, obs_size) goal the agent was conditioned on at each step (images: the
+    # (E, H, state_size) states of those goals)
     task_goal: jax.Array  # (E, obs_size) the env's goal (set at reset)
     reached: jax.Array  # (E, H) bool, o_{t+1} reaches task_goal
     goal_carry: Any  # final carry of the goal callback
@@ -113,7 +114,8 @@ class Baseline:
         goal_fn(carry, obs (E, obs), task_goal (E, obs), t) -> (carry, goal (E, obs)) picks the
         goal to act on at step t (default: the task goal), starting from `goal_carry`. For image
         envs ``obs`` is the state (what the success test reads), ``task_goal`` the goal image
-        and the returned goal an image.
+        and the returned goal an image, or a pair (images, their states (E, state_size)); for
+        a bare image the rollout's ``goals`` record the task goal's state.
         explore: a Python bool (static): exploration noise of agent.act for every env; or a
         (E,) bool array: per env, the exploring action where True and the deterministic one
         where False (agent.act is then called both ways and one is selected per env; the CQM
@@ -161,6 +163,9 @@ class Baseline:
             t, step_key = xs
             k_act, k_rand = jax.random.split(step_key)
             g_carry, goal = goal_fn(g_carry, test_obs(state), state.goal, t)
+            goal_record = goal
+            if image:
+                goal, goal_record = goal if isinstance(goal, tuple) else (goal, state.goal_state)
             if per_env_explore:
                 act = lambda e: self.agent.act(agent_state, state.obs, goal, k_act, hparams, e)
                 action = jnp.where(explore[:, None], act(True), act(False))
@@ -170,8 +175,7 @@ class Baseline:
             action = jnp.where(random_actions, rand, action)
             next_state = jax.vmap(env.step)(state, action)
             reached = env.goal_reached(test_obs(next_state), test_goal(next_state))
-            out = (state.obs, action, None if image else goal, reached,
-                   test_obs(state) if image else None)
+            out = (state.obs, action, goal_record, reached, test_obs(state) if image else None)
             return (next_state, g_carry), out
 
         h = env.horizon
@@ -193,7 +197,8 @@ class Baseline:
         if ro.states is None:
             return self.buffer.add(buffer_state, ro.obs, ro.actions, ro.goals)
         return self.buffer.add(buffer_state, ro.obs, ro.states, ro.actions, ro.task_goal,
-                               ro.task_goal_state)
+                               ro.task_goal_state,
+                               ro.goals if self.buffer.step_goals else None)
 
     def episode_metrics(self, ro: Rollout, prefix: str = "") -> dict:
         """success (at o_H), success_any (some o_t, t >= 1), final_distance (x-y at o_H).

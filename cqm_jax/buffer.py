@@ -31,9 +31,11 @@ also not in the project's pinned stack. The ring logic here is a few lines; `che
 and dtype contracts at trace time as flashbax does.
 
 Image envs (`make_image_buffer`, ours): per step the uint8 image *and* the simulator state it was
-rendered from (SPEC section 1), per episode the task goal's image and state (the goal of a
-non-relabelled sample is the episode's goal, not the waypoint chased at t: storing W waypoint
-images per episode is not worth it at 80% HER). Relabelled goals are indices into the same
+rendered from (SPEC section 1), per episode the task goal's image and state (by default the goal of a
+non-relabelled sample is the episode's goal, not the waypoint chased at t, so no waypoint image is
+stored; with a `step_goal_render` the state of the goal acted on at each step is stored, 24 B a
+step for the point, and that goal's image is rendered from it when sampled, as the state buffer
+keeps the conditioned goal). Relabelled goals are indices into the same
 episode, so no image is stored twice; rewards and success use the states. The recent end of the
 ring doubles as the VQ-VAE's buffer (`sample_recent`), so those images are not copied either.
 """
@@ -174,6 +176,10 @@ class ImageBufferState:
     goal_state: jax.Array  # (n_episodes, state_size) float32 its state
     insert_pos: jax.Array  # () int32
     size: jax.Array  # () int32
+    # (n_episodes, H, state_size) float32 the state of the goal acted on at each step, in a
+    # buffer with ``step_goal_render``; else None (no leaf: the default state and its
+    # checkpoints are as before)
+    step_goal_state: jax.Array | None = None
 
 
 @struct.dataclass
@@ -192,10 +198,19 @@ class ImageBuffer:
     image_shape: tuple = struct.field(pytree_node=False)
     state_size: int = struct.field(pytree_node=False)
     action_size: int = struct.field(pytree_node=False)
+    # None: a non-relabelled sample's goal is the episode's task goal (image and state). A
+    # renderer (states (B, s) -> images (B, *image)): each step's goal state is stored, and a
+    # non-relabelled sample's goal is the one acted on at its step (with planning, the
+    # waypoint), its image rendered from that state (config ``stored_goal: conditioned``)
+    step_goal_render: Callable | None = struct.field(pytree_node=False, default=None)
 
     @property
     def obs_size(self) -> int:
         return math.prod(self.image_shape)
+
+    @property
+    def step_goals(self) -> bool:
+        return self.step_goal_render is not None
 
     @property
     def capacity(self) -> int:
@@ -204,8 +219,9 @@ class ImageBuffer:
     def nbytes(self) -> int:
         """Device bytes of one buffer state."""
         n, h1, img = self.n_episodes, self.horizon + 1, self.obs_size
+        step_goals = 4 * self.horizon * self.state_size if self.step_goals else 0
         return n * (h1 * (img + 4 * self.state_size) + 4 * (h1 - 1) * self.action_size
-                    + img + 4 * self.state_size) + 8
+                    + img + 4 * self.state_size + step_goals) + 8
 
     def init(self) -> ImageBufferState:
         n, h = self.n_episodes, self.horizon
@@ -215,13 +231,21 @@ class ImageBuffer:
             actions=jnp.zeros((n, h, self.action_size), jnp.float32),
             goal=jnp.zeros((n,) + self.image_shape, jnp.uint8),
             goal_state=jnp.zeros((n, self.state_size), jnp.float32),
-            insert_pos=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
+            insert_pos=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32),
+            step_goal_state=(jnp.zeros((n, h, self.state_size), jnp.float32)
+                             if self.step_goals else None))
 
     def add(self, state: ImageBufferState, obs, states, actions, goal,
-            goal_state) -> ImageBufferState:
+            goal_state, step_goal_state=None) -> ImageBufferState:
         """Write E whole episodes: obs (E, H+1, *image), states (E, H+1, s), actions (E, H, a),
-        goal (E, *image), goal_state (E, s)."""
+        goal (E, *image), goal_state (E, s); with ``step_goal_render``, step_goal_state
+        (E, H, s), the state of the goal acted on at each step."""
         h, n_new = self.horizon, obs.shape[0]
+        if (step_goal_state is not None) != self.step_goals:
+            raise ValueError("step_goal_state: pass the (E, H, state_size) goal states exactly "
+                             "when the buffer has a step_goal_render")
+        if self.step_goals:
+            chex.assert_shape(step_goal_state, (n_new, h, self.state_size))
         chex.assert_shape(obs, (n_new, h + 1) + self.image_shape)
         chex.assert_shape(states, (n_new, h + 1, self.state_size))
         chex.assert_shape(actions, (n_new, h, self.action_size))
@@ -238,7 +262,9 @@ class ImageBuffer:
             goal=state.goal.at[slots].set(goal.astype(jnp.uint8)),
             goal_state=state.goal_state.at[slots].set(goal_state.astype(jnp.float32)),
             insert_pos=(state.insert_pos + n_new) % self.n_episodes,
-            size=jnp.minimum(state.size + n_new, self.n_episodes))
+            size=jnp.minimum(state.size + n_new, self.n_episodes),
+            step_goal_state=None if step_goal_state is None else
+            state.step_goal_state.at[slots].set(step_goal_state.astype(jnp.float32)))
 
     def sample_her(self, state, key, batch_size, her_ratio, reward_fn,
                    future_cap: int = DEFAULT_FUTURE_CAP, redraw_reached: int = 0) -> ImageBatch:
@@ -255,8 +281,13 @@ class ImageBuffer:
             reward_fn, t, future_t, relabel, self.horizon, future_cap)
         pick = lambda rel, fut, own: jnp.where(
             rel.reshape(rel.shape + (1,) * (fut.ndim - 1)), fut, own)
-        goal = pick(relabel, state.obs[ep, future_t], state.goal[ep])
-        goal_state = pick(relabel, state.states[ep, future_t], state.goal_state[ep])
+        if self.step_goals:  # the goal acted on at t, its image rendered from its state
+            own_state = state.step_goal_state[ep, t]
+            own_goal = self.step_goal_render(own_state).astype(jnp.uint8)
+        else:
+            own_state, own_goal = state.goal_state[ep], state.goal[ep]
+        goal = pick(relabel, state.obs[ep, future_t], own_goal)
+        goal_state = pick(relabel, state.states[ep, future_t], own_state)
         next_state = state.states[ep, t + 1]
         reward = jnp.asarray(reward_fn(next_state, goal_state), jnp.float32)
         chex.assert_shape(reward, (batch_size,))
@@ -321,8 +352,9 @@ def _redraw_reached(key, tries, start, lookup, reward_fn, t, future_t, relabel, 
 
 
 def make_image_buffer(capacity: int, horizon: int, image_shape, state_size: int,
-                      action_size: int) -> ImageBuffer:
-    """An image episode ring of ``capacity // horizon`` episodes (see the module doc)."""
+                      action_size: int, step_goal_render: Callable | None = None) -> ImageBuffer:
+    """An image episode ring of ``capacity // horizon`` episodes (see the module doc);
+    ``step_goal_render`` as `ImageBuffer`'s."""
     for name, value in (("capacity", capacity), ("horizon", horizon),
                         ("state_size", state_size), ("action_size", action_size)):
         _check_positive(name, value)
@@ -332,7 +364,8 @@ def make_image_buffer(capacity: int, horizon: int, image_shape, state_size: int,
     if capacity < horizon:
         raise ValueError(f"capacity={capacity} must hold at least one episode of horizon={horizon}")
     return ImageBuffer(n_episodes=capacity // horizon, horizon=horizon, image_shape=image_shape,
-                       state_size=state_size, action_size=action_size)
+                       state_size=state_size, action_size=action_size,
+                       step_goal_render=step_goal_render)
 
 
 def make_buffer(

@@ -89,9 +89,9 @@ class Config:
     # The goal a non-relabelled agent sample keeps (ours; static): "conditioned" = the goal the
     # agent acted on at that step (with planning, the waypoint it chased), what the state
     # buffer has always stored; "task" = the episode's task goal (curriculum or final goal),
-    # what the image buffer stores (docs/VISION.md "Buffer"); "auto" = conditioned for state
-    # envs, task for image envs. "task" on a state env asks whether the image buffer's choice
-    # slows the agent (session 40).
+    # what the image buffer has stored by default (docs/VISION.md "Buffer"); "auto" =
+    # conditioned for state envs, task for image envs. Image buffers with "conditioned" keep the
+    # state of each step's goal and render its image when sampled (cqm_jax/buffer.py).
     stored_goal: str = "auto"
     # how each iteration's agent updates decide the actor step (same updates either way):
     # "unrolled" scans blocks of actor_every updates, the actor fixed at trace time; "cond" uses
@@ -490,9 +490,6 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(cfg.her_redraw_reached >= 0, "her_redraw_reached", "must be >= 0")
     need(cfg.stored_goal in ("auto", "conditioned", "task"), "stored_goal",
          "must be 'auto', 'conditioned' or 'task'")
-    need(cfg.stored_goal != "conditioned" or not is_image_env(cfg.env), "stored_goal",
-         "image envs store each episode's task goal image ('task' or 'auto'); 'conditioned' "
-         "is built for state envs only")
     need(cfg.horizon >= 0, "horizon", "must be >= 0 (0: the env's own)")
     need(len(cfg.encoder_strides) > 0 and all(v > 0 for v in cfg.encoder_strides),
          "encoder_strides", "needs positive strides")

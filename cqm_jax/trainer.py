@@ -341,7 +341,8 @@ class Trainer:
                 return advance(wp, obs, plan, reached)
             # images: the waypoint test reads the states, the policy the waypoint images
             wp, _ = advance(wp, obs, plan.replace(waypoints=wp_states), reached)
-            return wp, plan.waypoints[jnp.arange(n), wp.index]
+            rows = jnp.arange(n)
+            return wp, (plan.waypoints[rows, wp.index], wp_states[rows, wp.index])
 
         wp0 = jax.vmap(lambda _: wp_lib.init_waypoints())(jnp.arange(n))
         ro = self.baseline.rollout(m.agent, key, hp, random_actions=random_phase,
@@ -835,8 +836,9 @@ def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:
                        activation_dtype=cfg.activation_dtype, conv_dtype=cfg.conv_dtype,
                        image_shift=cfg.image_shift, conv_impl=cfg.conv_impl)
     if image:
-        buffer = make_image_buffer(cfg.buffer_size, env.horizon, shape, env.state_size,
-                                   env.action_size)
+        buffer = make_image_buffer(
+            cfg.buffer_size, env.horizon, shape, env.state_size, env.action_size,
+            step_goal_render=env.render_state if cfg.stored_goal == "conditioned" else None)
         vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, encoder="conv",
                         image_shape=shape, upsample=cfg.vq_upsample, conv_dtype=cfg.conv_dtype,
                         conv_impl=cfg.conv_impl)

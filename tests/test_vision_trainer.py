@@ -22,7 +22,7 @@ from cqm_jax import curriculum as curr_lib
 from cqm_jax import train
 from cqm_jax.agents import make_agent
 from cqm_jax.buffer import make_image_buffer
-from cqm_jax.trainer import LandmarkState
+from cqm_jax.trainer import LandmarkState, make_train
 
 from compile_opts import FULL_OPT
 from jaxpr_eqns import eqns
@@ -123,6 +123,43 @@ def test_image_buffer_keeps_states_with_images_and_rewards_from_states():
     assert (np.asarray(states)[:, 0] >= 200).all()
     np.testing.assert_array_equal(np.asarray(imgs)[:, 0, 0, 0],
                                   (np.asarray(states)[:, 0] % 251).astype(np.uint8))
+
+
+def test_image_buffer_with_step_goals_renders_the_goal_acted_on_at_each_step():
+    """``step_goal_render`` (config ``stored_goal: conditioned``): a non-relabelled sample's goal
+    is the state stored for its step, its image that state rendered; relabelled ones as
+    before; episodes added without the step goals are refused."""
+    h, seen = 6, []
+
+    def render(states):  # a stand-in renderer: every pixel is x mod 251, as _coded_episodes
+        seen.append(states.shape)
+        return jnp.broadcast_to((states[:, 0] % 251).astype(jnp.uint8)[:, None, None, None],
+                                (states.shape[0],) + IMG)
+
+    buf = make_image_buffer(capacity=4 * h, horizon=h, image_shape=IMG, state_size=6,
+                            action_size=2, step_goal_render=render)
+    plain = make_image_buffer(capacity=4 * h, horizon=h, image_shape=IMG, state_size=6,
+                              action_size=2)
+    assert buf.step_goals and not plain.step_goals
+    assert plain.init().step_goal_state is None
+    assert buf.nbytes() - plain.nbytes() == 4 * h * 6 * 4
+    images, states, goal, goal_state = _coded_episodes(4, h, start=0)
+    step_goal = np.zeros((4, h, 6), np.float32)
+    step_goal[..., 0] = 20_000 + np.arange(4 * h).reshape(4, h)
+    with pytest.raises(ValueError, match="step_goal_state"):
+        buf.add(buf.init(), images, states, jnp.zeros((4, h, 2)), goal, goal_state)
+    with pytest.raises(ValueError, match="step_goal_state"):
+        plain.add(plain.init(), images, states, jnp.zeros((4, h, 2)), goal, goal_state, step_goal)
+    st = buf.add(buf.init(), images, states, jnp.zeros((4, h, 2)), goal, goal_state, step_goal)
+    batch, ep, t, fut, rel = jax.tree.map(np.asarray, jax.jit(
+        lambda s, k: buf.sample_her_with_indices(
+            s, k, 256, 0.5, lambda a, g: -jnp.abs(a[:, 0] - g[:, 0]), 3))(st, jax.random.key(3)))
+    assert 0.3 < rel.mean() < 0.7 and seen
+    np.testing.assert_array_equal(batch.goal_state[~rel, 0], 20_000 + ep[~rel] * h + t[~rel])
+    np.testing.assert_array_equal(batch.goal_state[rel, 0],
+                                  batch.obs_state[rel, 0] + (fut - t)[rel])
+    np.testing.assert_array_equal(batch.goal[:, 0, 0, 0],
+                                  (batch.goal_state[:, 0] % 251).astype(np.uint8))
 
 
 # ---- image agent ---------------------------------------------------------------------------------
@@ -499,7 +536,7 @@ def test_image_goal_noise_moves_landmarks_within_free_space_and_renders_them(tra
 # ---- validation ----------------------------------------------------------------------------------
 @pytest.mark.parametrize("field,value", [("goal_noise", -1.0), ("image_size", 20),
                                          ("goal_heading", "up"),
-                                         ("stored_goal", "conditioned"),
+                                         ("stored_goal", "waypoint"),
                                          ("kde_space", "raw"),
                                          ("landmarks", "replay"), ("vq_buffer_size", 5000),
                                          ("horizon", -1), ("conv_dtype", "float16"),
@@ -572,3 +609,33 @@ def test_tiny_viz_resume_equals_uninterrupted(tmp_path, run_a, trainer):
     with open(os.path.join(ref_dir, "metrics.jsonl")) as fa, \
             open(os.path.join(run_dir, "metrics.jsonl")) as fb:
         assert fa.read() == fb.read()
+
+
+def test_stored_goal_conditioned_stores_the_waypoint_states_the_agent_acted_on(run_a, env,
+                                                                              trainer):
+    """``stored_goal: conditioned`` on an image env: the rollout records the state of the goal
+    acted on at each step (one of its env's planned waypoints, the first at t = 0, whose render
+    is the first waypoint's image) and the buffer keeps them; by default it keeps none."""
+    from cqm_jax.trainer import hparams_from_config
+
+    cond = make_train(CFG.replace(stored_goal="conditioned"), env, 1)
+    assert cond.buffer.step_goals and not trainer.buffer.step_goals
+    state, _ = ckpt.restore(os.path.join(run_a[0], "checkpoints"),
+                            jax.eval_shape(trainer.init, jax.random.key(CFG.seed)))
+    m = jax.tree.map(lambda x: x[0], state.members)
+    m = m.replace(buffer=cond.buffer.init())  # the conditioned buffer's structure
+    hp = hparams_from_config(cond.cfg)
+    s0 = cond._reset(jax.random.key(4))
+    ro, plan = jax.jit(lambda m, k, s: cond._rollout(m, k, hp, s, False, True))(
+        m, jax.random.key(5), s0)
+    _, wp_states = jax.jit(lambda m, s: cond._plan_image(m, hp, s.obs, s.goal, s.goal_state))(
+        m, s0)
+    goals, wp_states = np.asarray(ro.goals), np.asarray(wp_states)
+    assert goals.shape == (CFG.num_envs, env.horizon, env.state_size)
+    for e in range(CFG.num_envs):
+        assert all(any(np.array_equal(g, w) for w in wp_states[e]) for g in goals[e]), e
+    np.testing.assert_array_equal(goals[:, 0], wp_states[:, 0])
+    np.testing.assert_array_equal(np.asarray(env.render_state(ro.goals[:, 0])),
+                                  np.asarray(plan.waypoints[:, 0]))
+    stored = jax.jit(cond._store)(m, ro).buffer
+    np.testing.assert_array_equal(np.asarray(stored.step_goal_state[:CFG.num_envs]), goals)

@@ -1,0 +1,44 @@
+"""benchmarks/offline_probe.py: the offline goal-reaching / distance probe runs end to end on
+the tiny configs, its rows hold what its table prints, and bad flags are refused."""
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+import offline_probe  # noqa: E402
+
+SMALL = ["--episodes", "4", "--updates", "20", "--chunk", "10", "--eval-every", "10",
+         "--eval-goals", "16"]
+
+
+@pytest.mark.parametrize("preset", ["tiny", "tiny-viz"])
+def test_probe_rows(preset, tmp_path):
+    out = tmp_path / "probe.json"
+    rows = offline_probe.main(SMALL + ["--preset", preset, "--out", str(out)])
+    assert [r["updates"] for r in rows] == [0, 10, 20]
+    assert out.exists()
+    for r in rows:
+        assert 0.0 <= r["success"] <= r["success_any"] <= 1.0
+        assert sum(b["n"] for b in r["bins"]) == 16  # every goal falls in one bin
+        assert r["final_distance"] >= 0.0 and r["start_distance"] > 0.0
+        td = np.array(list(r["median_td_by_gap"].values()))
+        assert len(td) >= 4 and np.all(td >= 0.0)
+    # the goals and the pairs are drawn once: the same at every evaluation
+    assert len({r["start_distance"] for r in rows}) <= 3
+    assert rows[0]["bins"][0]["lo"] == 0.0
+    # training moved something: the graph critic's distances differ after updates
+    assert rows[0]["median_td_by_gap"] != rows[-1]["median_td_by_gap"]
+    assert "graph_critic_loss" in rows[-1] and "critic_loss" in rows[-1]
+
+
+def test_probe_refuses_bad_flags():
+    with pytest.raises(ValueError, match="--updates .*multiples of --chunk"):
+        offline_probe.main(["--preset", "tiny", "--updates", "25", "--chunk", "10"])
+    with pytest.raises(ValueError, match="--eval-goals must be > 0"):
+        offline_probe.main(["--preset", "tiny", "--eval-goals", "0"])
+    with pytest.raises(ValueError, match="--episodes 400: the buffer holds 20 episodes"):
+        offline_probe.main(["--preset", "tiny", "--episodes", "400"])

@@ -25,7 +25,7 @@ One run of this script, for one config (the train CLI's flags; ``--preset`` and 
         --out /tmp/probe_viz.json
 
 The probe's own flags: --episodes, --updates, --eval-every, --eval-goals, --chunk, --out,
---probe-seed. Everything else goes to the train CLI's parser (``python -m cqm_jax.train -h``).
+--probe-seed, --camera, --env-kw. Everything else goes to the train CLI's parser (``python -m cqm_jax.train -h``).
 """
 
 from __future__ import annotations
@@ -42,11 +42,13 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
+import envs_mjx  # noqa: E402
 from cqm_jax import train as train_lib  # noqa: E402
 from cqm_jax.baseline import is_image_env  # noqa: E402
 from cqm_jax.trainer import hparams_from_config, make_train  # noqa: E402
 
 GAPS = (1, 2, 4, 8, 16, 32, 64, 128)  # those up to the horizon
+ENV_KW = ("fov_deg", "tilt_deg", "camera_height")
 BINS = ((0.0, 1.0), (1.0, 2.0), (2.0, 3.0), (3.0, 4.0), (4.0, 6.0), (6.0, 100.0))
 
 
@@ -59,6 +61,13 @@ def parse(argv):
     own.add_argument("--chunk", type=int, default=500)
     own.add_argument("--probe-seed", type=int, default=0)
     own.add_argument("--out", default=None)
+    own.add_argument("--camera", choices=("preset", "topdown"), default="preset",
+                     help="image envs: 'topdown' swaps the preset's camera for a top-down one "
+                          "(point drawn as PointSpiralMaze-Viz draws it: sphere 1.0, arrow 2), "
+                          "to tell the view's information from the agent's learning")
+    own.add_argument("--env-kw", action="append", default=[], metavar="NAME=NUMBER",
+                     help="image envs: a camera setting of envs_mjx.vision.VisionPointMazeEnv "
+                          "(fov_deg, tilt_deg, camera_height), repeatable")
     args, rest = own.parse_known_args(argv)
     for name in ("episodes", "updates", "eval_every", "eval_goals", "chunk"):
         if getattr(args, name) <= 0:
@@ -66,6 +75,16 @@ def parse(argv):
     if args.updates % args.chunk or args.eval_every % args.chunk:
         raise ValueError(f"--updates ({args.updates}) and --eval-every ({args.eval_every}) "
                          f"must be multiples of --chunk ({args.chunk})")
+    env_kw = {}
+    for item in args.env_kw:
+        name, _, value = item.partition("=")
+        if name not in ENV_KW:
+            raise ValueError(f"--env-kw: name must be one of {ENV_KW}, got {item!r}")
+        try:
+            env_kw[name] = float(value)
+        except ValueError:
+            raise ValueError(f"--env-kw: {name} needs a number, got {item!r}") from None
+    args.env_kw = env_kw
     targs = train_lib.build_parser().parse_args(rest)
     return args, train_lib.resolve_config(targs)
 
@@ -83,6 +102,14 @@ def spearman(a, b):
 def main(argv=None):
     args, cfg = parse(sys.argv[1:] if argv is None else argv)
     env = train_lib.make_env(cfg)
+    if args.camera == "topdown" or args.env_kw:
+        if not is_image_env(env):
+            raise ValueError(f"--camera / --env-kw: {cfg.env!r} is not an image env")
+        kw = dict(args.env_kw)
+        if args.camera == "topdown":
+            kw.update(camera="topdown", sphere_radius=1.0, arrow_scale=2.0)
+        env = envs_mjx.make(cfg.env, image_size=cfg.image_size, goal_heading=cfg.goal_heading,
+                            **({"horizon": cfg.horizon} if cfg.horizon else {}), **kw)
     trainer = make_train(cfg, env, n_members=1)
     base, agent, buffer = trainer.baseline, trainer.agent, trainer.buffer
     image = is_image_env(env)
@@ -191,6 +218,7 @@ def main(argv=None):
             json.dump({"config": {k: (list(v) if isinstance(v, tuple) else v)
                                   for k, v in vars(cfg).items()},
                        "probe": vars(args), "image": image, "episodes": n_ep,
+                       "camera": str(getattr(env, "camera", None)),
                        "rows": rows}, f, indent=1, default=str)
     return rows
 

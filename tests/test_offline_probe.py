@@ -1,6 +1,7 @@
 """benchmarks/offline_probe.py: the offline goal-reaching / distance probe runs end to end on
 the tiny configs, its rows hold what its table prints, and bad flags are refused."""
 
+import json
 import os
 import sys
 
@@ -15,12 +16,19 @@ SMALL = ["--episodes", "4", "--updates", "20", "--chunk", "10", "--eval-every", 
          "--eval-goals", "16"]
 
 
-@pytest.mark.parametrize("preset", ["tiny", "tiny-viz"])
-def test_probe_rows(preset, tmp_path):
+@pytest.mark.parametrize("extra", [["--preset", "tiny"], ["--preset", "tiny-viz"],
+                                   ["--preset", "tiny-viz", "--camera", "topdown",
+                                    "--env-kw", "fov_deg=100"]])
+def test_probe_rows(extra, tmp_path):
     out = tmp_path / "probe.json"
-    rows = offline_probe.main(SMALL + ["--preset", preset, "--out", str(out)])
+    rows = offline_probe.main(SMALL + extra + ["--out", str(out)])
     assert [r["updates"] for r in rows] == [0, 10, 20]
-    assert out.exists()
+    saved = json.loads(out.read_text())
+    assert saved["rows"] == json.loads(json.dumps(rows))
+    if "topdown" in extra:
+        assert "mode='topdown'" in saved["camera"]
+    elif "tiny-viz" in extra:
+        assert "mode='ego'" in saved["camera"] and "fov_deg=90.0" in saved["camera"]
     for r in rows:
         assert 0.0 <= r["success"] <= r["success_any"] <= 1.0
         assert sum(b["n"] for b in r["bins"]) == 16  # every goal falls in one bin
@@ -42,3 +50,12 @@ def test_probe_refuses_bad_flags():
         offline_probe.main(["--preset", "tiny", "--eval-goals", "0"])
     with pytest.raises(ValueError, match="--episodes 400: the buffer holds 20 episodes"):
         offline_probe.main(["--preset", "tiny", "--episodes", "400"])
+
+
+def test_probe_topdown_camera_needs_an_image_env():
+    with pytest.raises(ValueError, match="--camera / --env-kw: 'PointNMaze' is not an image env"):
+        offline_probe.main(["--preset", "tiny", "--camera", "topdown"])
+    with pytest.raises(ValueError, match="--env-kw: name must be one of"):
+        offline_probe.main(["--preset", "tiny-viz", "--env-kw", "zoom=2"])
+    with pytest.raises(ValueError, match="--env-kw: fov_deg needs a number, got 'fov_deg=wide'"):
+        offline_probe.main(["--preset", "tiny-viz", "--env-kw", "fov_deg=wide"])

@@ -1,8 +1,8 @@
 """Offline probe: can the agent learn to reach goals, and its graph critic temporal distances,
 from a fixed set of random-action episodes? Curriculum, graph and VQ-VAE left out.
 
-Why (issue #8): the -Viz runs never reached the final goal, and on a small CPU copy the learnt
-policy moved no farther than random actions. This asks whether the image agent's own learning
+Why (issue #8): the PointNMaze-Viz runs never reached the final goal, and on a small CPU copy
+the learnt policy moved no farther than random actions (session 40). This asks whether the image agent's own learning
 (encoders trained by the TD losses) is the bottleneck, apart from exploration: the same data,
 the same number of updates, a state agent and an image agent side by side.
 

@@ -42,7 +42,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-import envs_mjx  # noqa: E402
+from cqm_jax import config as config_lib  # noqa: E402
 from cqm_jax import train as train_lib  # noqa: E402
 from cqm_jax.baseline import is_image_env  # noqa: E402
 from cqm_jax.trainer import hparams_from_config, make_train  # noqa: E402
@@ -101,15 +101,12 @@ def spearman(a, b):
 
 def main(argv=None):
     args, cfg = parse(sys.argv[1:] if argv is None else argv)
-    env = train_lib.make_env(cfg)
-    if args.camera == "topdown" or args.env_kw:
-        if not is_image_env(env):
-            raise ValueError(f"--camera / --env-kw: {cfg.env!r} is not an image env")
-        kw = dict(args.env_kw)
-        if args.camera == "topdown":
-            kw.update(camera="topdown", sphere_radius=1.0, arrow_scale=2.0)
-        env = envs_mjx.make(cfg.env, image_size=cfg.image_size, goal_heading=cfg.goal_heading,
-                            **({"horizon": cfg.horizon} if cfg.horizon else {}), **kw)
+    kw = dict(args.env_kw)
+    if args.camera == "topdown":
+        kw.update(camera="topdown", sphere_radius=1.0, arrow_scale=2.0)
+    if kw and not config_lib.is_image_env(cfg.env):
+        raise ValueError(f"--camera / --env-kw: {cfg.env!r} is not an image env")
+    env = train_lib.make_env(cfg, **kw)
     trainer = make_train(cfg, env, n_members=1)
     base, agent, buffer = trainer.baseline, trainer.agent, trainer.buffer
     image = is_image_env(env)

@@ -384,15 +384,16 @@ def steps_to_success(rows: list[dict], n_members: int, level: float = 0.9,
     return out
 
 
-def make_env(cfg: Config):
-    """The config's env: image side for -Viz envs, and the horizon override if set."""
+def make_env(cfg: Config, **overrides):
+    """The config's env: image side for -Viz envs, and the horizon override if set;
+    ``overrides`` go to the env's constructor on top (e.g. a probe's camera settings)."""
     kw = {}
     if config_lib.is_image_env(cfg.env):
         kw["image_size"] = cfg.image_size
         kw["goal_heading"] = cfg.goal_heading
     if cfg.horizon:
         kw["horizon"] = cfg.horizon
-    return envs_mjx.make(cfg.env, **kw)
+    return envs_mjx.make(cfg.env, **{**kw, **overrides})
 
 
 def state_bytes(abstract_state) -> dict:

@@ -39,6 +39,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.stats
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
@@ -94,9 +95,9 @@ def _fmt(x):
 
 
 def spearman(a, b):
-    ra = np.argsort(np.argsort(a)).astype(np.float64)
-    rb = np.argsort(np.argsort(b)).astype(np.float64)
-    return float(np.corrcoef(ra, rb)[0, 1])
+    """Spearman's rho with tied values given their average rank (the gaps repeat 64 times
+    each); sessions before 42 ranked ties in arbitrary order, which read rho low."""
+    return float(scipy.stats.spearmanr(a, b).statistic)
 
 
 def main(argv=None):

@@ -59,3 +59,22 @@ def test_probe_topdown_camera_needs_an_image_env():
         offline_probe.main(["--preset", "tiny-viz", "--env-kw", "zoom=2"])
     with pytest.raises(ValueError, match="--env-kw: fov_deg needs a number, got 'fov_deg=wide'"):
         offline_probe.main(["--preset", "tiny-viz", "--env-kw", "fov_deg=wide"])
+
+
+def test_spearman_averages_tied_ranks():
+    # the probe's gaps repeat (64 pairs per gap); distances grow with the gap, with noise
+    # inside each gap: tied gaps share their average rank (64k + 32.5 for the k-th gap), so
+    # rho is the correlation of the distances' ranks with those, not with ranks given to the
+    # ties in arbitrary order (what sessions before 42 did, which read it low)
+    rng = np.random.default_rng(0)
+    gaps = np.repeat([1, 2, 4, 8], 64).astype(float)
+    perm = rng.permutation(gaps.size)
+    gaps = gaps[perm]
+    d = gaps + rng.uniform(0.0, 0.5, gaps.size)
+    rank_d = np.argsort(np.argsort(d)).astype(float)  # no ties in d
+    avg_rank_gap = np.searchsorted([1, 2, 4, 8], gaps) * 64 + 31.5  # 0-based ranks
+    expect = np.corrcoef(rank_d, avg_rank_gap)[0, 1]
+    assert offline_probe.spearman(d, gaps) == pytest.approx(expect)
+    arbitrary = np.corrcoef(rank_d, np.argsort(np.argsort(gaps)))[0, 1]
+    assert arbitrary < expect - 0.01  # the old ranking reads lower on the same data
+    assert offline_probe.spearman(-d, gaps) == pytest.approx(-expect)

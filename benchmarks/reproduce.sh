@@ -21,6 +21,12 @@
 # members; 69 s on an H200, session 34), so a 10-minute device call fits TIME_LIMIT_S <= 500
 # (less for 20 members, and ~60 s less for Point3WayMaze / Ant2WayMaze, whose goal-by-goal
 # evaluation follows).
+# Compilation cache across calls (nothing else survives between them): CACHE_IN=DIR extracts
+# every DIR/*.tar into the cache before training (a tar from another card or other programs
+# only misses: the keys hold the device kind and the program); CACHE_OUT=1 packs the cache
+# into OUT/xla_cache_<card>.tar in curves_redrawn.png's place (OUT stays at 8 files;
+# plot_results.py redraws the curves from metrics.jsonl anywhere). A -Viz compile is 126-137 s
+# of a 420-s limit (H200 s41, H100 s38).
 set -euo pipefail
 preset=${1:?preset}; seeds=${2:-4}; limit=${3:-500}; out=${4:-results_$preset}; shift $(( $# < 4 ? $# : 4 ))
 here=$(cd "$(dirname "$0")/.." && pwd)
@@ -30,6 +36,13 @@ rm -rf "$run"; mkdir -p "$out"
 # limit still returns it), headed by the card and the commit, so no caller adds files to OUT
 exec > >(tee -a "$out/log.txt") 2>&1
 cd "$here"
+export CQM_COMPILE_CACHE=${CQM_COMPILE_CACHE:-/tmp/cqm_xla_cache}
+mkdir -p "$CQM_COMPILE_CACHE"
+if [ -n "${CACHE_IN:-}" ]; then
+  for t in "$CACHE_IN"/*.tar; do [ -f "$t" ] && tar -xf "$t" -C "$CQM_COMPILE_CACHE"; done
+  echo "compile cache $CQM_COMPILE_CACHE: $(find "$CQM_COMPILE_CACHE" -type f | wc -l) files" \
+    "($(du -sh "$CQM_COMPILE_CACHE" | cut -f1)) from $CACHE_IN"
+fi
 echo "reproduce.sh $preset seeds=$seeds limit=$limit extra: $* | $(date -u +%FT%TZ)"
 echo "card: $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 || true)" \
   "| jax $(python3 -c 'import jax; print(jax.__version__, jax.devices()[0].device_kind)' 2>/dev/null | tail -1)" \
@@ -59,4 +72,13 @@ case "$preset" in
   *3Way*|*2Way*) python3 benchmarks/eval_goals.py "$run" --episodes 32 2>&1 \
                    | grep --line-buffered -v "import warp\|import mujoco_warp" || true ;;
 esac
-python3 benchmarks/plot_results.py "$out" --out "$out/curves_redrawn.png" || true
+if [ -n "${CACHE_OUT:-}" ]; then
+  card=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 | grep -o 'H[0-9]\+' || echo cpu)
+  tar -cf "/tmp/xla_cache_$card.tar" -C "$CQM_COMPILE_CACHE" .
+  size=$(stat -c %s "/tmp/xla_cache_$card.tar")
+  echo "compile cache: $(find "$CQM_COMPILE_CACHE" -type f | wc -l) files, $size bytes"
+  if [ "$size" -le 16000000 ]; then cp "/tmp/xla_cache_$card.tar" "$out/"
+  else echo "compile cache over the 16-MB file limit: not returned"; fi
+else
+  python3 benchmarks/plot_results.py "$out" --out "$out/curves_redrawn.png" || true
+fi

@@ -36,6 +36,10 @@ rm -rf "$run"; mkdir -p "$out"
 # limit still returns it), headed by the card and the commit, so no caller adds files to OUT
 exec > >(tee -a "$out/log.txt") 2>&1
 cd "$here"
+echo "reproduce.sh $preset seeds=$seeds limit=$limit extra: $* | $(date -u +%FT%TZ)"
+echo "card: $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 || true)" \
+  "| jax $(python3 -c 'import jax; print(jax.__version__, jax.devices()[0].device_kind)' 2>/dev/null | tail -1)" \
+  "| commit $(grep -v '^\$Format' benchmarks/COMMIT 2>/dev/null || git rev-parse --short HEAD 2>/dev/null || echo '?')"
 export CQM_COMPILE_CACHE=${CQM_COMPILE_CACHE:-/tmp/cqm_xla_cache}
 mkdir -p "$CQM_COMPILE_CACHE"
 if [ -n "${CACHE_IN:-}" ]; then
@@ -43,10 +47,6 @@ if [ -n "${CACHE_IN:-}" ]; then
   echo "compile cache $CQM_COMPILE_CACHE: $(find "$CQM_COMPILE_CACHE" -type f | wc -l) files" \
     "($(du -sh "$CQM_COMPILE_CACHE" | cut -f1)) from $CACHE_IN"
 fi
-echo "reproduce.sh $preset seeds=$seeds limit=$limit extra: $* | $(date -u +%FT%TZ)"
-echo "card: $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 || true)" \
-  "| jax $(python3 -c 'import jax; print(jax.__version__, jax.devices()[0].device_kind)' 2>/dev/null | tail -1)" \
-  "| commit $(grep -v '^\$Format' benchmarks/COMMIT 2>/dev/null || git rev-parse --short HEAD 2>/dev/null || echo '?')"
 rc=0
 python3 -m cqm_jax.train --preset "$preset" --seeds "$seeds" --run-dir "$run" \
   --time-limit "$limit" --no-progress "$@" 2>&1 | grep --line-buffered -v "import warp\|import mujoco_warp" || rc=$?

@@ -1,13 +1,17 @@
 """Print this folder's tables from its probe JSONs (benchmarks/offline_probe.py --out).
 
 One evaluation swings (a deterministic TD3 policy changes between updates), so beside the
-20k-update evaluation each row gives the mean of the 15k and 20k ones."""
+20k-update evaluation each row gives the mean of the 15k and 20k ones.
+
+    python table.py [FOLDER ...]     # default: this folder (session 42's: ../offline_probe_cpu_session42)
+"""
 
 import glob
 import json
 import os
+import sys
 
-here = os.path.dirname(os.path.abspath(__file__))
+folders = sys.argv[1:] or [os.path.dirname(os.path.abspath(__file__))]
 
 
 def far(row, lo=3.0):
@@ -17,7 +21,7 @@ def far(row, lo=3.0):
 
 
 runs = {}
-for path in sorted(glob.glob(os.path.join(here, "*.json"))):
+for path in sorted(p for d in folders for p in glob.glob(os.path.join(d, "*.json"))):
     with open(path) as f:
         runs[os.path.basename(path)[:-5]] = {r["updates"]: r for r in json.load(f)["rows"]}
 

@@ -18,6 +18,11 @@ the cutoff (the others come from the build rule's nearest-neighbour clause), the
 TemporalDist, and the strongly connected components with the sinks among them (components no
 edge leaves): a graph whose edges all come from the nearest-neighbour clause falls apart into
 one-way chains that end in sinks, and nodes past a sink are unreachable from the start.
+Image envs (``dropped_landmarks``): how many codes hold a stored landmark, how many of them the
+rebuild's farthest-point sparsification left out (it stops once every remaining candidate reads
+TemporalDist 0 from a taken node), their x-y distance to the nearest node and how many lie
+more than 2 from every node: places the agent has seen that the graph, and so Eq. 5, lost
+(grey dots in ``diag.png``).
 
 Critic calibration (state envs): probe observations at the cell centres of a shortest path
 from the start cell to the first goal cell (``maze.shortest_cell_path``; cell k lies
@@ -166,6 +171,30 @@ def graph_structure(edge_dist, geodesic, node_mask, cutoff: float) -> dict:
             "sink_components": int(np.sum(~leaves))}
 
 
+def dropped_landmarks(filled, lm_xy, node_code, node_mask, far: float = 2.0) -> dict:
+    """Image envs: which filled landmarks (one stored observation per VQ code) the graph
+    rebuild left out. Farthest-point sparsification (``graph.build_graph``) stops taking
+    candidates once every remaining one reads TemporalDist 0 from a taken node, so a critic that
+    reads distinct places as 0 apart drops them. ``filled`` (K,), ``lm_xy`` (K, 2) the
+    landmarks' x-y, ``node_code`` / ``node_mask`` (N,) the graph's. Returns the counts, the
+    dropped landmarks' x-y distance to the nearest node (median, max) and how many lie farther
+    than ``far`` from every node (places the graph lost), and the dropped mask."""
+    filled = np.asarray(filled, bool)
+    lm_xy = np.asarray(lm_xy, np.float64)
+    codes = np.asarray(node_code)[np.asarray(node_mask, bool)]
+    taken = np.zeros(filled.shape[0], bool)
+    taken[codes[codes >= 0]] = True
+    dropped = filled & ~taken
+    out = {"landmarks_filled": int(filled.sum()), "landmarks_dropped": int(dropped.sum()),
+           "dropped_to_node_median": float("nan"), "dropped_to_node_max": float("nan"),
+           "dropped_far": 0, "dropped_far_threshold": far}
+    if dropped.any() and taken.any():
+        d = np.linalg.norm(lm_xy[dropped][:, None] - lm_xy[taken][None], axis=-1).min(axis=1)
+        out.update(dropped_to_node_median=float(np.median(d)), dropped_to_node_max=float(d.max()),
+                   dropped_far=int((d > far).sum()))
+    return out, dropped
+
+
 def state_endpoints(trainer, m, key):
     """State envs: a fresh start observation, the first final goal, and the member's
     TemporalDist (what ``inspect_member`` and ``recut_member`` plan between)."""
@@ -279,7 +308,10 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     n_random = min(trainer.sizes["random_iters"] * cfg.num_envs, n_ep)
     excursion_random = episode_excursions(env.xy, states, buf.size, jnp.arange(max(n_random, 1)),
                                           n_random > 0)
+    lm_filled = m.images.landmarks.filled if trainer.image else jnp.zeros((0,), bool)
+    lm_xy = env.xy(m.images.landmarks.state) if trainer.image else jnp.zeros((0, 2))
     return {"nodes_xy": env.xy(node_states), "node_mask": g.node_mask, "d_start": d_start,
+            "landmark_filled": lm_filled, "landmark_xy": lm_xy, "node_code": g.node_code,
             "eta": eta, "pick_share": share, "edge_count": jnp.sum(jnp.isfinite(g.edge_dist), 1),
             "edge_dist": g.edge_dist, "geodesic": g.geodesic,
             "plan_xy": env.xy(waypoint_states(plan)), "plan_count": plan.count,
@@ -353,7 +385,10 @@ def main():
         xy = out["nodes_xy"][i]
         to_final = np.min(np.linalg.norm(xy[:, None] - fxy[None], axis=-1), 1)
         share = out["pick_share"][i]
+        drop = (dropped_landmarks(out["landmark_filled"][i], out["landmark_xy"][i],
+                                  out["node_code"][i], mask)[0] if trainer.image else {})
         rows.append({"member": lab, "nodes": int(mask.sum()), "reachable": int(reach.sum()),
+                     **drop,
                      "max_geodesic": float(d[reach].max()) if reach.any() else float("nan"),
                      "nearest_node_to_final": float(to_final[mask].min()) if mask.any() else float("nan"),
                      "picks_dist_to_final": float(np.sum(share * to_final)),
@@ -412,6 +447,12 @@ def main():
         draw_maze(ax, env.spec)
         mask, d, xy = out["node_mask"][i], out["d_start"][i], out["nodes_xy"][i]
         fin = mask & np.isfinite(d)
+        if trainer.image:
+            _, gone = dropped_landmarks(out["landmark_filled"][i], out["landmark_xy"][i],
+                                        out["node_code"][i], mask)
+            lxy = out["landmark_xy"][i][gone]
+            ax.scatter(lxy[:, 0], lxy[:, 1], s=8, c="0.6", zorder=2,
+                       label=f"landmarks not in the graph ({gone.sum()})")
         sc = ax.scatter(xy[fin, 0], xy[fin, 1], c=d[fin], s=12, cmap="viridis", zorder=3)
         inf = mask & ~np.isfinite(d)
         ax.scatter(xy[inf, 0], xy[inf, 1], marker="x", c="tab:red", s=14, zorder=3,
@@ -440,6 +481,14 @@ def main():
               f"{row['max_geodesic']:6.1f} {row['nearest_node_to_final']:10.2f} "
               f"{row['picks_dist_to_final']:14.2f} {str(row['plan_reachable']):>7} "
               f"{row['plan_waypoints']:3d} {row['alpha']:.3f} {row['kl']:.1f}")
+    if trainer.image:
+        print(f"{'member':>28} landmarks: filled, left out of the graph, their x-y to the "
+              f"nearest node (median, max), left out > {rows[0]['dropped_far_threshold']:g} "
+              "from every node")
+        for row in rows:
+            print(f"{row['member']:>28} {row['landmarks_filled']:5d} {row['landmarks_dropped']:5d} "
+                  f"{row['dropped_to_node_median']:6.2f} {row['dropped_to_node_max']:6.2f} "
+                  f"{row['dropped_far']:5d}")
     print(f"{'member':>28} edges under_cutoff median_edge_d components largest sinks")
     for row in rows:
         print(f"{row['member']:>28} {row['edges']:5d} {row['edges_under_cutoff']:12.2f} "

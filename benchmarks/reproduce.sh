@@ -41,7 +41,10 @@ echo "card: $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | he
   "| jax $(python3 -c 'import jax; print(jax.__version__, jax.devices()[0].device_kind)' 2>/dev/null | tail -1)" \
   "| commit $(grep -v '^\$Format' benchmarks/COMMIT 2>/dev/null || git rev-parse --short HEAD 2>/dev/null || echo '?')"
 export CQM_COMPILE_CACHE=${CQM_COMPILE_CACHE:-/tmp/cqm_xla_cache}
-mkdir -p "$CQM_COMPILE_CACHE"
+if [ "$CQM_COMPILE_CACHE" = off ] && [ -n "${CACHE_IN:-}${CACHE_OUT:-}" ]; then
+  echo "CACHE_IN / CACHE_OUT need a compilation cache, and CQM_COMPILE_CACHE is off" >&2; exit 2
+fi
+[ "$CQM_COMPILE_CACHE" = off ] || mkdir -p "$CQM_COMPILE_CACHE"
 if [ -n "${CACHE_IN:-}" ]; then
   for t in "$CACHE_IN"/*.tar; do [ -f "$t" ] && tar -xf "$t" -C "$CQM_COMPILE_CACHE"; done
   echo "compile cache $CQM_COMPILE_CACHE: $(find "$CQM_COMPILE_CACHE" -type f | wc -l) files" \

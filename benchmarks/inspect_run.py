@@ -171,14 +171,15 @@ def graph_structure(edge_dist, geodesic, node_mask, cutoff: float) -> dict:
             "sink_components": int(np.sum(~leaves))}
 
 
-def dropped_landmarks(filled, lm_xy, node_code, node_mask, far: float = 2.0) -> dict:
+def dropped_landmarks(filled, lm_xy, node_code, node_mask,
+                      far: float = 2.0) -> tuple[dict, np.ndarray]:
     """Image envs: which filled landmarks (one stored observation per VQ code) the graph
     rebuild left out. Farthest-point sparsification (``graph.build_graph``) stops taking
     candidates once every remaining one reads TemporalDist 0 from a taken node, so a critic that
     reads distinct places as 0 apart drops them. ``filled`` (K,), ``lm_xy`` (K, 2) the
     landmarks' x-y, ``node_code`` / ``node_mask`` (N,) the graph's. Returns the counts, the
     dropped landmarks' x-y distance to the nearest node (median, max) and how many lie farther
-    than ``far`` from every node (places the graph lost), and the dropped mask."""
+    than ``far`` from every node (places the graph lost); and the (K,) mask of the left-out."""
     filled = np.asarray(filled, bool)
     lm_xy = np.asarray(lm_xy, np.float64)
     codes = np.asarray(node_code)[np.asarray(node_mask, bool)]

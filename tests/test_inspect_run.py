@@ -105,8 +105,8 @@ def test_geodesic_check_sets_readings_against_the_way_round_the_wall():
 
 
 def test_dropped_landmarks_counts_the_filled_codes_the_graph_left_out():
-    # 5 codes: 0, 1, 3 filled and in the graph (nodes hold codes 3 and 0; slot 2 empty),
-    # 2 filled but left out, 4 empty
+    # 5 codes: 0, 1, 3 filled and in the graph (node slots hold codes 3, 0 and 1; slot 2 is
+    # empty), 2 filled but left out (0.5 from the node of code 0), 4 empty
     filled = np.array([True, True, True, True, False])
     xy = np.array([[0.0, 0.0], [9.0, 9.0], [0.5, 0.0], [4.0, 0.0], [50.0, 50.0]])
     node_code = np.array([3, 0, -1, 1])
@@ -116,7 +116,8 @@ def test_dropped_landmarks_counts_the_filled_codes_the_graph_left_out():
     assert out["landmarks_filled"] == 4 and out["landmarks_dropped"] == 1
     assert out["dropped_to_node_median"] == out["dropped_to_node_max"] == 0.5
     assert out["dropped_far"] == 0
-    # code 1 out of the graph too: 9.0 * sqrt(2) from node (0, 0), 5 + ... from (4, 0)
+    # slot 3 (code 1) masked too: code 1 is left out, hypot(9, 9) from node (0, 0) and
+    # hypot(5, 9) from node (4, 0), so more than 2 from every node
     out, dropped = inspect_run.dropped_landmarks(filled, xy, node_code, np.array([1, 1, 0, 0], bool))
     assert dropped.tolist() == [False, True, True, False, False]
     assert out["dropped_far"] == 1

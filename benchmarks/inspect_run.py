@@ -374,6 +374,7 @@ def main():
     probe_geo = (maze_lib.free_space_geodesic(env.spec, np.zeros_like(probe_xy), probe_xy, radius)
                  if len(probe_xy) else np.zeros(0))
     rows = []
+    left_out = []  # per member, image envs: the mask of the landmarks the graph left out
     probe_len = probe_len.tolist()
     buffer_ks = pair_ks(state.members.buffer.obs.shape[2])
     fxy = np.asarray(env.xy(env.final_goals))
@@ -386,8 +387,9 @@ def main():
         xy = out["nodes_xy"][i]
         to_final = np.min(np.linalg.norm(xy[:, None] - fxy[None], axis=-1), 1)
         share = out["pick_share"][i]
-        drop = (dropped_landmarks(out["landmark_filled"][i], out["landmark_xy"][i],
-                                  out["node_code"][i], mask)[0] if trainer.image else {})
+        drop, gone = (dropped_landmarks(out["landmark_filled"][i], out["landmark_xy"][i],
+                                        out["node_code"][i], mask) if trainer.image else ({}, None))
+        left_out.append(gone)
         rows.append({"member": lab, "nodes": int(mask.sum()), "reachable": int(reach.sum()),
                      **drop,
                      "max_geodesic": float(d[reach].max()) if reach.any() else float("nan"),
@@ -449,8 +451,7 @@ def main():
         mask, d, xy = out["node_mask"][i], out["d_start"][i], out["nodes_xy"][i]
         fin = mask & np.isfinite(d)
         if trainer.image:
-            _, gone = dropped_landmarks(out["landmark_filled"][i], out["landmark_xy"][i],
-                                        out["node_code"][i], mask)
+            gone = left_out[i]
             lxy = out["landmark_xy"][i][gone]
             ax.scatter(lxy[:, 0], lxy[:, 1], s=8, c="0.6", zorder=2,
                        label=f"landmarks not in the graph ({gone.sum()})")

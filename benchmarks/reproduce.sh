@@ -37,7 +37,8 @@ rm -rf "$run"; mkdir -p "$out"
 exec > >(tee -a "$out/log.txt") 2>&1
 cd "$here"
 echo "reproduce.sh $preset seeds=$seeds limit=$limit extra: $* | $(date -u +%FT%TZ)"
-echo "card: $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 || true)" \
+gpu=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 || true)
+echo "card: $gpu" \
   "| jax $(python3 -c 'import jax; print(jax.__version__, jax.devices()[0].device_kind)' 2>/dev/null | tail -1)" \
   "| commit $(grep -v '^\$Format' benchmarks/COMMIT 2>/dev/null || git rev-parse --short HEAD 2>/dev/null || echo '?')"
 export CQM_COMPILE_CACHE=${CQM_COMPILE_CACHE:-/tmp/cqm_xla_cache}
@@ -76,7 +77,7 @@ case "$preset" in
                    | grep --line-buffered -v "import warp\|import mujoco_warp" || true ;;
 esac
 if [ -n "${CACHE_OUT:-}" ]; then
-  card=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 | grep -o 'H[0-9]\+' || echo cpu)
+  card=$(grep -o 'H[0-9]\+' <<< "$gpu" | head -1 || true); card=${card:-cpu}
   tar -cf "/tmp/xla_cache_$card.tar" -C "$CQM_COMPILE_CACHE" .
   size=$(stat -c %s "/tmp/xla_cache_$card.tar")
   echo "compile cache: $(find "$CQM_COMPILE_CACHE" -type f | wc -l) files, $size bytes"

@@ -246,6 +246,15 @@ class Config:
     # seed whose VQ used 1 code until the first rebuild needed 192k env steps to 0.9; with 1
     # every seed passed 0.9 by 72k.
     early_resample: float = 1.0
+    # > 0 (ours, session 43; 0, the default: off): every iteration's VQ updates also resample,
+    # after every vq_resample_every of them (not after the last), the codes unused since the
+    # last resample (the resampling rule, from kde_samples recent observations), as codebook
+    # restarts do in VQ training (Dhariwal et al. 2020, Lancucki et al. 2020). Why: every -Viz
+    # run on a GPU used ~1 code through its first iteration's 4,000 updates, and one
+    # PointSpiralMaze-Viz seed kept one code, so one graph node, for its whole run
+    # (benchmarks/results/pointspiralmaze_viz_h200_session43_seed0): the codes a resample brings
+    # in lose every image to one code again within the next updates (benchmarks/vq_image_warmup.py).
+    vq_resample_every: int = 0
     # 1 (ours, the default since session 7): before the first iteration's VQ updates the codebook
     # is set to encoder outputs of that iteration's observations (VQVAE.init_codebook_from_data)
     # instead of starting from N(0, 1); 0: N(0, 1), as before. Why: from N(0, 1) every member's
@@ -488,6 +497,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
         need(getattr(cfg, f) > 0, f, "must be a positive integer")
     need(cfg.random_episodes >= 0, "random_episodes", "must be >= 0")
     need(cfg.her_redraw_reached >= 0, "her_redraw_reached", "must be >= 0")
+    need(cfg.vq_resample_every >= 0, "vq_resample_every", "must be >= 0 (0: off)")
     need(cfg.stored_goal in ("auto", "conditioned", "task"), "stored_goal",
          "must be 'auto', 'conditioned' or 'task'")
     need(cfg.horizon >= 0, "horizon", "must be >= 0 (0: the env's own)")

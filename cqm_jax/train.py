@@ -93,6 +93,7 @@ FIELD_HELP = {
     "kde_repeats": "Eq. 6's KL: mean of this many estimates, each from its own draws",
     "reachable_only": "1: drop start-unreachable landmarks from Eq. 5's top-k (ours); 0: as Eq. 5",
     "early_resample": "1: resample unused VQ codes from data after the first iteration (ours); 0: first at the first rebuild",
+    "vq_resample_every": "> 0: every iteration's VQ updates also resample the codes unused over every N of them (ours, session 43); 0: off",
     "vq_data_init": "1: the codebook starts as encoder outputs of the first iteration's data (ours); 0: N(0, 1)",
     "recent_counts": "1: Eq. 5's counts are the codes of the VQ buffer's observations (ours); 0: the visits since the last rebuild (0 at every goal choice with graph_every 1)",
     "start_landmark": "1: plan and take Eq. 5's geodesics from psi(phi(o_0)) (the paper); 0: from o_0 (ours before)",

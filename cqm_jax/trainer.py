@@ -633,14 +633,16 @@ class Trainer:
         on = graph_lib.switch_on(flag)
         return jax.tree.map(lambda a, b: jnp.where(on, a, b), new, old)
 
-    def _vq_updates(self, m: MemberState, key, hp):
+    def _vq_updates(self, m: MemberState, key, hp, k_periodic=None):
+        """The iteration's VQ updates; with ``vq_resample_every`` > 0 they resample the unused
+        codes after every so many (keys from ``k_periodic``)."""
         cfg = self.cfg
-
-        def step(s, k):
-            batch, _ = self._recent(m, k, cfg.vq_batch_size)
-            return self.vq.update(s, batch, hp["vq_lr"])
-
-        vq, met = jax.lax.scan(step, m.vq, jax.random.split(key, self.sizes["vq_updates_per_iter"]))
+        vq, met = self.vq.update_steps(
+            m.vq, key, self.sizes["vq_updates_per_iter"],
+            lambda k: self._recent(m, k, cfg.vq_batch_size)[0], hp["vq_lr"],
+            resample_every=cfg.vq_resample_every,
+            draw_recent=lambda k: self._recent(m, k, min(cfg.kde_samples, 4096))[0],
+            resample_key=k_periodic)
         return vq, jax.tree.map(jnp.mean, met)
 
     # ------------------------------------------------------------------ one iteration
@@ -697,7 +699,10 @@ class Trainer:
         k_vq, k_vq_init, k_vq_resample = jax.random.split(k_vq, 3)
         m = m.replace(vq=jax.lax.cond(it == 0, lambda v: self._vq_data_init(m, v, k_vq_init, hp),
                                       lambda v: v, m.vq))
-        vq, vq_met = self._vq_updates(m, k_vq, hp)
+        k_periodic = None
+        if cfg.vq_resample_every:  # a key of its own (off: the streams as before the option)
+            k_vq_resample, k_periodic = jax.random.split(k_vq_resample)
+        vq, vq_met = self._vq_updates(m, k_vq, hp, k_periodic)
         vq = jax.lax.cond(it == 0, lambda v: self._early_resample(m, v, k_vq_resample, hp),
                           lambda v: v, vq)
         m = m.replace(key=key, agent=agent, vq=vq, last_goals=goals, last_is_final=is_final)
@@ -817,6 +822,15 @@ def _mean_of_draws(estimate, keys, repeats: int):
     return jnp.mean(jax.lax.map(lambda ks: estimate(*ks), split))
 
 
+def make_vq(cfg: Config, env):
+    """The config's VQ-VAE for ``env``: the conv one for image envs, else the MLP one."""
+    if is_image_env(env):
+        return make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, encoder="conv",
+                          image_shape=tuple(env.observation_shape), upsample=cfg.vq_upsample,
+                          conv_dtype=cfg.conv_dtype, conv_impl=cfg.conv_impl)
+    return make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, cfg.vq_hidden)
+
+
 def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:
     """Bind config and env into a :class:`Trainer` (validates the config first)."""
     validate(cfg, env.horizon)
@@ -839,12 +853,9 @@ def make_train(cfg: Config, env, n_members: int | None = None) -> Trainer:
         buffer = make_image_buffer(
             cfg.buffer_size, env.horizon, shape, env.state_size, env.action_size,
             step_goal_render=env.render_state if cfg.stored_goal == "conditioned" else None)
-        vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, encoder="conv",
-                        image_shape=shape, upsample=cfg.vq_upsample, conv_dtype=cfg.conv_dtype,
-                        conv_impl=cfg.conv_impl)
     else:
         buffer = make_buffer(cfg.buffer_size, env.horizon, env.observation_size, env.action_size)
-        vq = make_vqvae(env.observation_size, cfg.num_codes, cfg.code_dim, cfg.vq_hidden)
+    vq = make_vq(cfg, env)
     baseline = make_baseline(env, agent, buffer, cfg.num_envs, sizes["updates_per_iter"],
                              cfg.batch_size, sizes["random_iters"], cfg.her_future_cap,
                              cfg.her_redraw_reached)

@@ -325,6 +325,28 @@ def test_early_resample_redraws_only_the_unused_codes(trainer):
     assert float(np.sum(np.asarray(out[1.0].usage))) == 0.0
 
 
+def test_vq_resample_every_resamples_within_an_iterations_vq_updates(env, trainer):
+    """``vq_resample_every`` R: an iteration's VQ updates resample after every R-th (not after
+    the last), so the usage left counts only the updates after the last resample, and the
+    codebook differs from R 0's (``test_vqvae`` checks the updates before the first resample
+    are R 0's)."""
+    from cqm_jax.trainer import hparams_from_config
+
+    n_upd, b = trainer.sizes["vq_updates_per_iter"], trainer.cfg.vq_batch_size
+    r = max(1, n_upd // 3)
+    assert 0 < r < n_upd, (n_upd, r)
+    periodic = make_train(CFG.replace(vq_resample_every=r), env, len(LABELS))
+    m = _member_with_full_vq_buffer(trainer)
+    hp = hparams_from_config(trainer.cfg)
+    key = jax.random.key(3)
+    ref, _ = jax.jit(trainer._vq_updates)(m, key, hp)
+    new, _ = jax.jit(periodic._vq_updates)(m, key, hp, jax.random.key(4))
+    assert float(np.sum(np.asarray(ref.usage))) == n_upd * b
+    last = (n_upd - 1) // r * r  # the last resample's update count (none after the last update)
+    assert float(np.sum(np.asarray(new.usage))) == (n_upd - last) * b
+    assert not np.allclose(np.asarray(new.codebook), np.asarray(ref.codebook))
+
+
 def test_vq_data_init_draws_the_codebook_from_recent_encodings(trainer):
     """``vq_data_init`` on: every code becomes the encoding of a distinct recent observation
     (after merging their statistics), so a batch of them uses every code; off: the VQ state
@@ -858,6 +880,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(update_schedule="fast"), "update_schedule", "fast"),
     (dict(fuse_critics="yes"), "fuse_critics", "yes"),
     (dict(early_resample=2.0), "early_resample", "2.0"),
+    (dict(vq_resample_every=-5), "vq_resample_every", "-5"),
     (dict(vq_data_init=-1.0), "vq_data_init", "-1.0"),
     (dict(start_landmark=1.5), "start_landmark", "1.5"),
     (dict(stored_landmarks=2.0), "stored_landmarks", "2.0"),

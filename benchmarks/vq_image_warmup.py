@@ -42,6 +42,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from benchmarks.results_io import save_results  # noqa: E402
+from benchmarks.vq_init import random_rollout_obs  # noqa: E402
 
 
 def main():
@@ -78,18 +79,6 @@ def main():
     n, batch, n_recent, updates = cfg.num_envs, cfg.vq_batch_size, min(cfg.kde_samples, 4096), \
         args.updates
 
-    @jax.jit
-    def rollout(key):
-        k_reset, k_act = jax.random.split(key)
-        state = jax.vmap(lambda k: env.reset(k, None))(jax.random.split(k_reset, n))
-
-        def step(s, k):
-            a = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
-            s = jax.vmap(env.step)(s, a)
-            return s, s.obs
-        _, obs = jax.lax.scan(step, state, jax.random.split(k_act, env.horizon))
-        return jnp.concatenate([state.obs[None], obs]).reshape((-1,) + env.observation_shape)
-
     def recent(data, key, size=n_recent):
         return data[jax.random.randint(key, (size,), 0, data.shape[0])]
 
@@ -114,7 +103,7 @@ def main():
 
     init_from_data, resample = jax.jit(vq.init_codebook_from_data), jax.jit(vq.resample_dead_codes)
     t = time.perf_counter()
-    data = jax.block_until_ready(rollout(jax.random.key(cfg.seed)))
+    data = jax.block_until_ready(random_rollout_obs(env, n, jax.random.key(cfg.seed)))
     print(f"{args.preset}: {data.shape[0]} random-action images ({time.perf_counter() - t:.0f} s); "
           f"{updates} updates a phase, batch {batch}, conv_dtype {cfg.conv_dtype}, "
           f"vq_resample_every {cfg.vq_resample_every}", flush=True)

@@ -35,6 +35,30 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from benchmarks.results_io import save_results  # noqa: E402
 
 
+def random_rollout_obs(env, n: int, key):
+    """The observations of ``n`` episodes of ``env`` under uniform random actions (the
+    trainer's random phase), resets included: ``(n * (horizon + 1), *observation shape)``
+    (images keep theirs)."""
+    import jax
+    import jax.numpy as jnp
+
+    shape = tuple(getattr(env, "observation_shape", (env.observation_size,)))
+
+    @jax.jit
+    def rollout(key):
+        k_reset, k_act = jax.random.split(key)
+        state = jax.vmap(lambda k: env.reset(k, None))(jax.random.split(k_reset, n))
+
+        def step(s, k):
+            a = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
+            s = jax.vmap(env.step)(s, a)
+            return s, s.obs
+        _, obs = jax.lax.scan(step, state, jax.random.split(k_act, env.horizon))
+        return jnp.concatenate([state.obs[None], obs]).reshape((-1,) + shape)
+
+    return rollout(key)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--preset", default="AntUMaze")
@@ -49,7 +73,6 @@ def main():
                          f"{args.updates}")
 
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from cqm_jax import config
@@ -62,20 +85,8 @@ def main():
     env = make_env(cfg)
     n = cfg.num_envs
 
-    @jax.jit
-    def rollout(key):
-        k_reset, k_act = jax.random.split(key)
-        state = jax.vmap(lambda k: env.reset(k, None))(jax.random.split(k_reset, n))
-
-        def step(s, k):
-            a = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
-            s = jax.vmap(env.step)(s, a)
-            return s, s.obs
-        _, obs = jax.lax.scan(step, state, jax.random.split(k_act, env.horizon))
-        return jnp.concatenate([state.obs[None], obs]).reshape(-1, env.observation_size)
-
     t = time.perf_counter()
-    obs = rollout(jax.random.key(cfg.seed))
+    obs = random_rollout_obs(env, n, jax.random.key(cfg.seed))
     obs.block_until_ready()
     print(f"{args.preset}: {obs.shape[0]} random-action observations ({time.perf_counter() - t:.0f} s)",
           flush=True)

@@ -34,8 +34,8 @@ kappa: 0.002
 kde_samples: 2000
 # Ours (session 43): resample the unused VQ codes after every 100 VQ updates. On these top-down
 # images (the agent a few pixels) the VQ-VAE fell to one code within its first iteration on
-# every GPU run, and one seed never left it (one graph node to 88k); on the CPU, 2 of 2 seeds
-# kept one code without this and 74-77 with it (benchmarks/results/vq_image_warmup_cpu_session43/).
+# every GPU run, and one seed never left it (one graph node to 88k); on the CPU, 3 of 3 seeds
+# kept one code without this and 74-78 with it (benchmarks/results/vq_image_warmup_cpu_session43/).
 vq_resample_every: 100
 encoder_features: 50
 encoder_filters: 32

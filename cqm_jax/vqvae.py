@@ -264,25 +264,24 @@ class VQVAE:
         return new, metrics
 
     def update_steps(self, state: VQState, key: jax.Array, n: int, draw_batch, lr,
-                     resample_every: int = 0, resample_on: bool | jax.Array = True,
-                     draw_recent=None, resample_key: jax.Array | None = None):
+                     resample_every: int = 0, draw_recent=None,
+                     resample_key: jax.Array | None = None):
         """``n`` updates (``lax.scan``), update i on ``draw_batch(split(key, n)[i])``; returns
         ``(state, per-update metrics)``. ``resample_every`` > 0 (static): after every
-        ``resample_every``-th update but the last, where ``resample_on`` (traced ok, > 0.5 on)
-        holds, ``resample_dead_codes`` on ``draw_recent(k)`` (keys from ``resample_key``); 0
-        runs the updates alone (the same program as before the option)."""
+        ``resample_every``-th update but the last, ``resample_dead_codes`` on
+        ``draw_recent(k)`` (keys from ``resample_key``); 0 runs the updates alone (the same
+        operations as before the option)."""
         keys = jax.random.split(key, n)
         if not resample_every:
             return jax.lax.scan(lambda s, k: self.update(s, draw_batch(k), lr), state, keys)
         if draw_recent is None or resample_key is None:
             raise ValueError("resample_every > 0 needs draw_recent and resample_key")
-        on = jnp.asarray(resample_on, jnp.float32) > 0.5
 
         def step(s, xs):
             i, k, k_res = xs
             s, met = self.update(s, draw_batch(k), lr)
             k_obs, k_draw = jax.random.split(k_res)
-            due = on & ((i + 1) % resample_every == 0) & (i + 1 < n)
+            due = ((i + 1) % resample_every == 0) & (i + 1 < n)
             s = jax.lax.cond(due, lambda v: self.resample_dead_codes(v, draw_recent(k_obs), k_draw),
                              lambda v: v, s)
             return s, met

@@ -356,10 +356,10 @@ def test_nearest_code_distances_use_full_float32_precision():
     assert any(p is not None and all(q == highest for q in p) for p in precisions), precisions
 
 
-def test_update_steps_resamples_every_n_updates_only_where_on():
-    """``VQVAE.update_steps``: 0 is the plain scan of updates; R > 0 with the switch off is
-    the same updates; on, it resamples after updates R, 2R, ... but not after the last, so the
-    usage left counts only the updates since the last resample (and the codebook differs)."""
+def test_update_steps_resamples_every_n_updates_but_not_after_the_last():
+    """``VQVAE.update_steps``: 0 is the plain scan of updates; R > 0 resamples after updates
+    R, 2R, ... but not after the last, so the usage left counts only the updates since the
+    last resample (and the codebook differs)."""
     n, r, b = 10, 4, 64
     draw = lambda k: sample(k, b)[0]
     state = jax.jit(VQ.init)(jax.random.PRNGKey(0))
@@ -369,15 +369,13 @@ def test_update_steps_resamples_every_n_updates_only_where_on():
     def plain(s):
         return jax.lax.scan(lambda s, k: VQ.update(s, draw(k), 1e-3), s, jax.random.split(key, n))
 
-    def run(every, on):
-        return jax.jit(lambda s: VQ.update_steps(s, key, n, draw, 1e-3, every, on,
+    def run(every):
+        return jax.jit(lambda s: VQ.update_steps(s, key, n, draw, 1e-3, every,
                                                  lambda k: sample(k, 512)[0], k_res))(state)
 
-    (ref, ref_m), (zero, _), (off, _), (on, on_m) = plain(state), run(0, True), run(r, False), \
-        run(r, True)
-    for other in (zero, off):
-        for a, c in zip(jax.tree.leaves(ref), jax.tree.leaves(other)):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
+    (ref, ref_m), (zero, _), (on, on_m) = plain(state), run(0), run(r)
+    for a, c in zip(jax.tree.leaves(ref), jax.tree.leaves(zero)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
     np.testing.assert_array_equal(np.asarray(on_m["recon"])[:r], np.asarray(ref_m["recon"])[:r])
     # usage: the ref run's sums all n batches; the on run's only the n - 2r after update 2r
     assert float(jnp.sum(ref.usage)) == n * b

@@ -52,6 +52,13 @@ needs at least ``geodesic - goal_radius`` steps to reach o_{t+k}'s disc, and a c
 than ``goal_radius + 1``. For the ant (no speed bound) the ratio is steps per unit of way. The
 path probes' geodesic from the origin is printed with their table.
 
+Critic on the graph's own nodes (every env, ``node_pair_check``): TemporalDist between every
+ordered pair of nodes against their maze geodesic, as above (ratio, share below the bound), and
+the rank correlation of the two; most node pairs come from different episodes, which HER never
+pairs, so this is where the graph's edges are rated off the critic's training pairs. And the
+rank correlation of the nodes' graph geodesic from the start (what Eq. 5's top-k sorts by) with
+their maze geodesic from the origin (the start): near 0, the top-k is no frontier.
+
 How far the agent goes (every env, ``episode_excursions``): per episode, the farthest x-y
 distance from the episode's first observation, as the median over the member's last 64
 buffer episodes and over its random-phase episodes (the first ``random_iters * num_envs``,
@@ -139,6 +146,46 @@ def geodesic_check(pair_d, pair_xy, spec, goal_radius: float, radius: float) -> 
         out["ratio"].append(float(np.median(ratio)) if fk.any() else float("nan"))
         out["below"].append(float(np.mean(ratio < 1.0)) if fk.any() else float("nan"))
     return out
+
+
+def node_pair_check(pair_d, nodes_xy, node_mask, spec, goal_radius: float, radius: float) -> dict:
+    """The critic's TemporalDist between the graph's own nodes against their maze geodesic:
+    ``pair_d`` (N, N) all-pairs readings (i -> j), ``nodes_xy`` (N, 2), ``node_mask`` (N,).
+    Over the ordered pairs of distinct nodes the same figures as ``geodesic_check`` (pairs
+    whose geodesic exceeds ``goal_radius + 1``: median geodesic, median ``(d + 1) /
+    (geodesic - goal_radius)``, share below 1, count), and ``rank_corr``, the Spearman rank
+    correlation of d with the geodesic over every pair of distinct nodes with a finite geodesic
+    (NaN under 3 pairs or where either is constant). Unlike the buffer pairs (o_t, o_{t+k} of
+    one episode, the pairs HER trains the graph critic on), most node pairs come from different
+    episodes: a critic that reads them far below the bound, or that does not order them by
+    geodesic, rates the graph's edges on pairs it never trained on."""
+    mask = np.asarray(node_mask, bool)
+    d = np.asarray(pair_d, np.float64)
+    xy = np.asarray(nodes_xy, np.float64)
+    i, j = np.nonzero(mask[:, None] & mask[None] & ~np.eye(mask.shape[0], dtype=bool))
+    pair_xy = np.stack([xy[i], xy[j]], axis=1)[None]  # (1, P, 2, 2)
+    out = {k: v[0] for k, v in geodesic_check(d[i, j][None], pair_xy, spec, goal_radius,
+                                              radius).items()} if i.size else \
+        {"geodesic": float("nan"), "ratio": float("nan"), "below": float("nan"), "count": 0}
+    out["rank_corr"] = float("nan")
+    if i.size:
+        from envs_mjx import maze as maze_lib
+        out["rank_corr"] = rank_corr(d[i, j], maze_lib.free_space_geodesic(spec, xy[i], xy[j],
+                                                                           radius))
+    return out
+
+
+def rank_corr(a, b) -> float:
+    """Spearman rank correlation of ``a`` and ``b`` (1-D, alike) over the entries where both are
+    finite; ties share their mean rank. NaN under 3 such entries or where either is constant."""
+    from scipy.stats import rankdata  # scipy comes with jax
+
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3:
+        return float("nan")
+    ra, rb = rankdata(a[ok]), rankdata(b[ok])
+    return float(np.corrcoef(ra, rb)[0, 1]) if ra.std() > 0 and rb.std() > 0 else float("nan")
 
 
 def graph_structure(edge_dist, geodesic, node_mask, cutoff: float) -> dict:
@@ -284,6 +331,8 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
     share = jnp.zeros(g.node_mask.shape[0]).at[jnp.maximum(idx, 0)].add(1.0) / n_picks
     plan = graph_lib.plan_path(graph, gstart, goal, dist, cfg.max_waypoints, hp["planning"],
                                hp["graph_hop_cost"])
+    # every ordered pair of the graph's own nodes (node_pair_check)
+    node_pair_d = dist(graph.nodes[:, None], graph.nodes[None])
     buf = m.buffer
     pair_d, moving_d, moving, pair_all, pair_xy = [], [], [], [], []
     for k in pair_ks(buf.obs.shape[1]):
@@ -321,7 +370,7 @@ def inspect_member(trainer, m, hp, key, probe_xy, n_picks: int = 4000):
             "last_goals_xy": env.xy(m.last_goals), "last_is_final": m.last_is_final,
             "probe_d": probe_d, "probe_d_landmark_start": probe_d_q, "buffer_pair_d": pair_d,
             "buffer_pair_d_moving": moving_d, "buffer_pair_moving": moving,
-            "buffer_pair_d_all": jnp.stack(pair_all), "buffer_pair_xy": jnp.stack(pair_xy),
+            "node_pair_d": node_pair_d, "buffer_pair_d_all": jnp.stack(pair_all), "buffer_pair_xy": jnp.stack(pair_xy),
             "excursion_recent": excursion_recent, "excursion_random": excursion_random}
 
 
@@ -371,6 +420,13 @@ def main():
     radius = 0.2 if isinstance(env, ant_lib.AntMazeEnv) else point_lib.AGENT_RADIUS
     geo_checks = [geodesic_check(out["buffer_pair_d_all"][i], out["buffer_pair_xy"][i],
                                  env.spec, env.goal_radius, radius) for i in range(len(labels))]
+    # Eq. 5's top-k ranks the nodes by their graph geodesic from the start: does it order
+    # them as the maze does from the start (the origin)?
+    start_geo = [maze_lib.free_space_geodesic(env.spec, np.zeros_like(out["nodes_xy"][i]),
+                                              out["nodes_xy"][i], radius)
+                 for i in range(len(labels))]
+    node_checks = [node_pair_check(out["node_pair_d"][i], out["nodes_xy"][i], out["node_mask"][i],
+                                   env.spec, env.goal_radius, radius) for i in range(len(labels))]
     probe_geo = (maze_lib.free_space_geodesic(env.spec, np.zeros_like(probe_xy), probe_xy, radius)
                  if len(probe_xy) else np.zeros(0))
     rows = []
@@ -414,6 +470,14 @@ def main():
                      "buffer_pair_steps_per_unit": [round(v, 3) for v in geo_checks[i]["ratio"]],
                      "buffer_pair_below_bound": [round(v, 3) for v in geo_checks[i]["below"]],
                      "buffer_pair_far_count": geo_checks[i]["count"],
+                     "node_pair_geodesic": round(node_checks[i]["geodesic"], 2),
+                     "node_pair_steps_per_unit": round(node_checks[i]["ratio"], 3),
+                     "node_pair_below_bound": round(node_checks[i]["below"], 3),
+                     "node_pair_far_count": node_checks[i]["count"],
+                     "node_pair_rank_corr": round(node_checks[i]["rank_corr"], 3),
+                     "start_geodesic_rank_corr": round(rank_corr(
+                         np.where(out["node_mask"][i], out["d_start"][i], np.nan),
+                         start_geo[i]), 3),
                      "excursion_recent": float(out["excursion_recent"][i]),
                      "excursion_random": float(out["excursion_random"][i]) if random_kept
                      else float("nan")})
@@ -518,6 +582,15 @@ def main():
     table("(d + 1) / (geodesic - goal radius) over those pairs, median: the point needs at least "
           "1 step a unit, so < 1 overrates the policy", "buffer_pair_steps_per_unit", "5.2f")
     table("share of those pairs read below that bound", "buffer_pair_below_bound", "5.2f")
+    print(f"{'member':>28} node pairs (the graph's own nodes, mostly of different episodes): "
+          "far pairs, their median geodesic, (d + 1) / (geodesic - goal radius) median, share "
+          "below 1, rank correlation of d with the geodesic; and of the nodes' graph geodesic "
+          "from the start (Eq. 5's top-k order) with their maze geodesic from the origin")
+    for row in rows:
+        print(f"{row['member']:>28} {row['node_pair_far_count']:5d} "
+              f"{row['node_pair_geodesic']:6.2f} {row['node_pair_steps_per_unit']:6.2f} "
+              f"{row['node_pair_below_bound']:6.2f} {row['node_pair_rank_corr']:6.2f} "
+              f"{row['start_geodesic_rank_corr']:6.2f}")
     print(f"{'member':>28} excursion: last 64 episodes, random phase (median farthest x-y "
           "from the episode's start)")
     for row in rows:

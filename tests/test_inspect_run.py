@@ -1,4 +1,5 @@
-"""benchmarks/inspect_run.py's graph summary: edges, cutoff share, components and sinks."""
+"""benchmarks/inspect_run.py's graph summary: edges, cutoff share, components and sinks; the
+critic's readings against the maze (buffer pairs, node pairs)."""
 
 import os
 import sys
@@ -102,6 +103,50 @@ def test_geodesic_check_sets_readings_against_the_way_round_the_wall():
     np.testing.assert_allclose(out["ratio"], [np.median([35 / (way - 0.5), 6 / (way - 0.5)]),
                                               3.5 / 3.5])
     np.testing.assert_allclose(out["below"], [0.5, 1 / 3])
+
+
+def test_node_pair_check_reads_every_ordered_pair_of_live_nodes_against_the_maze():
+    """PointNMaze nodes at the start, beyond the wall, and two on the open corridor x = 8;
+    slot 4 is masked (its readings must not count). 12 ordered pairs, all farther apart than
+    goal radius + 1. A critic reading twice the geodesic is above the bound everywhere and
+    orders the pairs as the maze does (rank correlation 1); one reading 100 - geodesic orders
+    them the other way; a constant reading has no rank correlation (NaN)."""
+    import envs_mjx
+    from envs_mjx import maze as maze_lib
+
+    spec = envs_mjx.make("PointNMaze").spec
+    xy = np.array([[0.0, 0.0], [0.0, 8.0], [8.0, 0.0], [8.0, 4.0], [0.3, 0.0]])
+    mask = np.array([True, True, True, True, False])
+    geo = maze_lib.free_space_geodesic(spec, np.repeat(xy, 5, 0), np.tile(xy, (5, 1)),
+                                       0.4).reshape(5, 5)
+    live = mask[:, None] & mask[None] & ~np.eye(5, dtype=bool)
+    d = np.where(live, 2.0 * geo, 0.0)
+    d[4, :] = d[:, 4] = 1000.0  # the masked slot
+    out = inspect_run.node_pair_check(d, xy, mask, spec, goal_radius=0.5, radius=0.4)
+    assert out["count"] == 12
+    np.testing.assert_allclose(out["geodesic"], np.median(geo[live]))
+    np.testing.assert_allclose(out["ratio"], np.median((2 * geo[live] + 1) / (geo[live] - 0.5)))
+    assert out["below"] == 0.0 and out["rank_corr"] > 0.999
+    # half the geodesic minus one: below the bound at every pair
+    low = inspect_run.node_pair_check(np.where(live, geo / 2 - 1, 0.0), xy, mask, spec, 0.5, 0.4)
+    assert low["below"] == 1.0 and low["ratio"] < 1.0
+    rev = inspect_run.node_pair_check(np.where(live, 100.0 - geo, 0.0), xy, mask, spec, 0.5, 0.4)
+    assert rev["rank_corr"] < -0.9
+    flat = inspect_run.node_pair_check(np.full((5, 5), 3.0), xy, mask, spec, 0.5, 0.4)
+    assert np.isnan(flat["rank_corr"]) and flat["count"] == 12
+    empty = inspect_run.node_pair_check(d, xy, np.array([True] + [False] * 4), spec, 0.5, 0.4)
+    assert empty["count"] == 0 and np.isnan(empty["ratio"]) and np.isnan(empty["rank_corr"])
+
+
+def test_rank_corr_is_spearman_over_finite_entries():
+    a = np.array([1.0, 2.0, 3.0, 4.0, np.inf, 9.0])
+    assert inspect_run.rank_corr(a, np.array([10.0, 20.0, 25.0, 100.0, 1.0, np.nan])) > 0.999
+    assert inspect_run.rank_corr(a, -a) < -0.999
+    # ties share their mean rank: ranks (1.5, 1.5, 3) against (1, 2, 3)
+    np.testing.assert_allclose(inspect_run.rank_corr([0.0, 0.0, 5.0], [1.0, 2.0, 3.0]),
+                               np.corrcoef([1.5, 1.5, 3.0], [1.0, 2.0, 3.0])[0, 1])
+    assert np.isnan(inspect_run.rank_corr([1.0, 1.0, 1.0], [1.0, 2.0, 3.0]))
+    assert np.isnan(inspect_run.rank_corr([1.0, 2.0], [1.0, 2.0]))
 
 
 def test_dropped_landmarks_counts_the_filled_codes_the_graph_left_out():

@@ -8,7 +8,9 @@ One iteration (paper Algorithm 1 with the curriculum lines removed), for E paral
    one episode per env per iteration) act uniformly at random;
 3. store the E episodes in the replay buffer;
 4. `updates_per_iter` gradient steps in a `lax.scan`, each on an agent batch (HER ratio
-   `hparams["her_ratio"]`, 0.8) and a graph-critic batch (`hparams["graph_her_ratio"]`, 1.0).
+   `hparams["her_ratio"]`, 0.8) and a graph-critic batch (`hparams["graph_her_ratio"]`, 1.0;
+   where hparams hold ``graph_random_goals``, that share of its goals drawn from any episode,
+   `Buffer.with_random_goals`).
 
 The pieces (`rollout`, `update_steps`, `iteration`, `evaluate`) are methods of `Baseline` so that the
 CQM trainer can call them with its own goals: `rollout` takes reset goals or ready env states
@@ -254,6 +256,10 @@ class Baseline:
             graph_batch = self.buffer.sample_her(buffer_state, k_graph, batch_size,
                                                  hparams["graph_her_ratio"], reward_fn,
                                                  self.future_cap)
+            if "graph_random_goals" in hparams:  # a share of goals from any episode
+                graph_batch = self.buffer.with_random_goals(
+                    buffer_state, jax.random.fold_in(k_graph, 2), graph_batch,
+                    hparams["graph_random_goals"], reward_fn)
             sched = None if first_step is None else first_step + i
             return self.agent.update(state, batch, graph_batch, k_update, hparams, sched,
                                      static_actor=static_actor)

@@ -22,6 +22,14 @@ every draw is reached, the sample keeps the goal it was conditioned on (no relab
 applies it to the agent's batch only: the graph critic keeps its short, reached-at-once pairs, which
 make its distances.
 
+Random goals (ours, `with_random_goals`, the trainer's ``graph_random_goals`` share, 0 by
+default): HER "future" only ever pairs an observation with a later one of its own episode, so a
+critic never trains on two observations of different episodes, yet the landmark graph rates
+exactly such pairs (its nodes come from many episodes). `with_random_goals` replaces the goal of
+a share of a sampled batch by an observation drawn uniformly from every filled episode and time
+(HER's "random" strategy, Andrychowicz et al. 2017) and recomputes the reward; the TD target then
+bootstraps the distance of that pair like any other (most such goals are not reached: -1 a step).
+
 Why not flashbax (0.1.3, on PyPI): its trajectory buffer appends along one time axis with no
 episode boundaries and samples fixed-length sequences, so a future lookup of up to 150 steps would
 mean sampling 151-step windows per transition (about 150x the memory traffic of the two gathers
@@ -127,6 +135,17 @@ class Buffer:
             insert_pos=(state.insert_pos + n_new) % self.n_episodes,
             size=jnp.minimum(state.size + n_new, self.n_episodes),
         )
+
+    def with_random_goals(self, state: BufferState, key, batch: Batch, share,
+                          reward_fn: Callable) -> Batch:
+        """``batch`` with the goal of each sample replaced, with probability ``share`` (may be
+        traced), by an observation ``o[e, t]`` drawn uniformly over the filled episodes e and
+        t in [0, H], and its reward recomputed, ``reward_fn(next_obs, goal)`` (module doc)."""
+        on, ep, t = _random_goal_draws(key, batch.reward.shape[0], state.size, self.horizon,
+                                       share)
+        goal = jnp.where(on[:, None], state.obs[ep, t], batch.goal)
+        return batch.replace(goal=goal,
+                             reward=jnp.asarray(reward_fn(batch.next_obs, goal), jnp.float32))
 
     def sample_her(
         self,
@@ -297,6 +316,17 @@ class ImageBuffer:
                            goal_state=goal_state)
         return batch, ep, t, future_t, relabel
 
+    def with_random_goals(self, state: ImageBufferState, key, batch: ImageBatch, share,
+                          reward_fn: Callable) -> ImageBatch:
+        """As `Buffer.with_random_goals`: the image ``o[e, t]`` and the state it shows;
+        ``reward_fn(next_state, goal_state)``."""
+        on, ep, t = _random_goal_draws(key, batch.reward.shape[0], state.size, self.horizon,
+                                       share)
+        goal = jnp.where(on[:, None, None, None], state.obs[ep, t], batch.goal)
+        goal_state = jnp.where(on[:, None], state.states[ep, t], batch.goal_state)
+        return batch.replace(goal=goal, goal_state=goal_state, reward=jnp.asarray(
+            reward_fn(batch.next_state, goal_state), jnp.float32))
+
     def sample_recent(self, state: ImageBufferState, key, n: int, n_recent_episodes: int):
         """``n`` (image, state) pairs drawn uniformly from the ``n_recent_episodes`` episodes
         written last (the VQ buffer of image envs): ((n, *image), (n, state_size))."""
@@ -319,6 +349,16 @@ def _her_draws(key, batch_size, size, h, her_ratio, future_cap):
     future_t = _future_times(key_future, (batch_size,), t, h, future_cap)
     relabel = jax.random.uniform(key_her, (batch_size,)) < her_ratio
     return ep, t, future_t, relabel
+
+
+def _random_goal_draws(key, batch_size, size, h, share):
+    """Which samples get a random goal (probability ``share``) and its episode in [0, size) and
+    time in [0, H]."""
+    k_on, k_ep, k_t = jax.random.split(key, 3)
+    on = jax.random.uniform(k_on, (batch_size,)) < share
+    ep = jax.random.randint(k_ep, (batch_size,), 0, jnp.maximum(size, 1))
+    t = jax.random.randint(k_t, (batch_size,), 0, h + 1)
+    return on, ep, t
 
 
 def _future_times(key, shape, t, h, future_cap):

@@ -27,7 +27,7 @@ TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "
           "kde_bandwidth", "reachable_only", "early_resample", "vq_data_init", "start_landmark",
           "recent_counts", "waypoint_radius", "curriculum", "use_graph", "planning",
           "goal_convergence", "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal",
-          "agent_reach_terminal", "alpha_per_goal", "graph_hop_cost")
+          "agent_reach_terminal", "alpha_per_goal", "graph_hop_cost", "graph_random_goals")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
@@ -199,6 +199,12 @@ class Config:
     sac_target_entropy: float = -1.0
     her_ratio: float = 0.8
     graph_her_ratio: float = 1.0
+    # ours (session 44), 0 = off (the paper's HER): the share of the graph critic's batch whose
+    # goal is an observation drawn uniformly from the whole buffer (any episode, any step; HER's
+    # "random" strategy, cqm_jax.buffer) instead of its HER goal. HER "future" pairs an
+    # observation only with later ones of its own episode, while the landmark graph's edges
+    # join nodes of different episodes: pairs the critic never trained on. Traced (sweepable).
+    graph_random_goals: float = 0.0
     # --- VQ-VAE
     num_codes: int = 128
     code_dim: int = 64
@@ -562,7 +568,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(math.isfinite(cfg.sac_target_entropy) and cfg.sac_target_entropy < math.log(2),
          "sac_target_entropy", "must be finite and below log 2 = 0.693 (nats per action "
          "dimension of a distribution on [-1, 1])")
-    for f in ("tau", "her_ratio", "graph_her_ratio", "random_eps", "reachable_only",
+    for f in ("tau", "her_ratio", "graph_her_ratio", "graph_random_goals", "random_eps", "reachable_only",
               "early_resample", "vq_data_init", "start_landmark", "recent_counts",
               "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal",
               "agent_reach_terminal", "alpha_per_goal"):

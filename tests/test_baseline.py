@@ -287,3 +287,28 @@ def test_unrolled_schedule_gives_the_cond_schedules_updates():
     with pytest.raises(ValueError, match="schedule"):
         bl.update_steps(agent_state, state.buffer, jax.random.PRNGKey(0), hp, 2, 8,
                         schedule="fast")
+
+
+def test_graph_random_goals_change_the_graph_critics_batch_only():
+    """hparams["graph_random_goals"]: at 0 the updates are those without the key, bit for bit;
+    at 1 the graph critic trains on other goals (its parameters differ) while the agent's
+    critic and actor, whose batch it does not touch, come out the same."""
+    kind = "td3"
+    env = ToyPointEnv()
+    agent = make_agent(kind, 2, 2, env.action_low, env.action_high, hidden=(16, 16))
+    bl = make_baseline(env, agent, make_buffer(10 * env.horizon, env.horizon, 2, 2), num_envs=E,
+                       updates_per_iter=4, batch_size=32, random_iterations=2)
+    hp = default_baseline_hparams(kind)
+    state = jax.jit(bl.init)(jax.random.PRNGKey(0))
+    state, _ = jax.jit(lambda s: bl.iteration(s, hp))(state)  # fills the buffer
+    run = jax.jit(lambda h: bl.update_steps(state.agent, state.buffer, jax.random.PRNGKey(5), h,
+                                            4, 32)[0])
+    plain = run(hp)
+    off = run({**hp, "graph_random_goals": jnp.float32(0.0)})
+    on = run({**hp, "graph_random_goals": jnp.float32(1.0)})
+    for a, b in zip(jax.tree.leaves(plain), jax.tree.leaves(off)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    chex.assert_trees_all_equal(plain.critic_params, on.critic_params)
+    chex.assert_trees_all_equal(plain.actor_params, on.actor_params)
+    assert not np.allclose(np.asarray(jax.tree.leaves(plain.graph_params)[0]),
+                           np.asarray(jax.tree.leaves(on.graph_params)[0]))

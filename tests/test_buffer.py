@@ -182,3 +182,29 @@ def test_redraw_reached_keeps_unreached_goals_and_drops_still_episodes():
     for bad in (-1, True, 1.5):
         with pytest.raises(ValueError, match="redraw_reached"):
             buf.sample_her(state, key, 8, 1.0, reward_fn, redraw_reached=bad)
+
+
+def test_random_goals_come_from_any_filled_episode_and_time_with_their_reward(filled):
+    """``with_random_goals``: share 0 leaves the batch as it is; share 1 makes every goal an
+    observation o[e, t] of a filled episode (ids 0-5, any t in [0, H], o_H included), from
+    other episodes than the sample's own (what HER "future" never pairs), with the reward of
+    the env's test on the new goal; a traced share holds statistically."""
+    buf, state, (obs, _, _) = filled
+    batch = buf.sample_her(state, jax.random.PRNGKey(11), 4096, 1.0, reward_fn)
+    same = buf.with_random_goals(state, jax.random.PRNGKey(12), batch, 0.0, reward_fn)
+    for a, b in zip(jax.tree.leaves(batch), jax.tree.leaves(same)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    rnd = buf.with_random_goals(state, jax.random.PRNGKey(12), batch, 1.0, reward_fn)
+    g = np.asarray(rnd.goal)
+    ep, t = g[:, 3].astype(int), g[:, 2].astype(int)
+    assert set(np.unique(ep)) == set(range(6)) and t.min() == 0 and t.max() == H
+    np.testing.assert_array_equal(g, np.asarray(obs)[ep, t])  # real observations
+    assert np.mean(ep != np.asarray(batch.obs)[:, 3].astype(int)) > 0.7
+    d = np.linalg.norm(np.asarray(rnd.next_obs)[:, :2] - g[:, :2], axis=-1)
+    np.testing.assert_array_equal(np.asarray(rnd.reward), np.where(d <= GOAL_RADIUS, 0.0, -1.0))
+    np.testing.assert_array_equal(np.asarray(rnd.obs), np.asarray(batch.obs))
+    f = jax.jit(lambda s: buf.with_random_goals(state, jax.random.PRNGKey(13), batch, s,
+                                                reward_fn))
+    changed = np.mean(np.any(np.asarray(f(jnp.float32(0.3)).goal) != np.asarray(batch.goal), -1))
+    # a redrawn goal equals the old one only when it is the same observation (rare)
+    assert abs(changed - 0.3) < 5 * np.sqrt(0.3 * 0.7 / 4096) + 0.01

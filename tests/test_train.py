@@ -887,6 +887,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(stored_landmarks=1.0, landmarks="replay"), "stored_landmarks", "1.0"),
     (dict(norm_from_rollouts=-1.0), "norm_from_rollouts", "-1.0"),
     (dict(graph_reach_terminal=1.5), "graph_reach_terminal", "1.5"),
+    (dict(graph_random_goals=1.2), "graph_random_goals", "1.2"),
     (dict(agent_reach_terminal=-0.5), "agent_reach_terminal", "-0.5"),
     (dict(alpha_per_goal=1.5), "alpha_per_goal", "1.5"),
     (dict(recent_counts=-0.5), "recent_counts", "-0.5"),

@@ -117,6 +117,14 @@ def test_image_buffer_keeps_states_with_images_and_rewards_from_states():
     np.testing.assert_array_equal(rb.goal[rrel, 0, 0, 0],
                                   (rb.goal_state[rrel, 0] % 251).astype(np.uint8))
     assert (rb.goal_state[~rrel, 0] >= 10_000).all()
+    # with_random_goals on images: a goal image with the state it shows, from the filled
+    # slots (indices >= 100: the two overwritten episodes are gone), reward from the states
+    gb = jax.tree.map(np.asarray, jax.jit(lambda s, k: buf.with_random_goals(
+        s, k, batch, 1.0, reward_fn))(st, jax.random.key(3)))
+    np.testing.assert_array_equal(gb.goal[:, 0, 0, 0], (gb.goal_state[:, 0] % 251).astype(np.uint8))
+    assert (gb.goal_state[:, 0] >= 100).all() and (gb.goal_state[:, 0] < 10_000).all()
+    np.testing.assert_allclose(gb.reward, -np.abs(gb.next_state[:, 0] - gb.goal_state[:, 0]))
+    np.testing.assert_array_equal(gb.obs, b.obs)
     # the oldest two episodes were overwritten; recent sampling reads the last episodes only
     assert (b.obs_state[:, 0] >= 100).all()
     imgs, states = buf.sample_recent(st, jax.random.key(1), 200, n_recent_episodes=2)

@@ -12,7 +12,7 @@ import pytest
 
 from cqm_jax import config, train
 from cqm_jax.trainer import map_members
-from shared_jit import shared_make_train
+from shared_jit import shared_make_train, shared_shard_train
 
 
 def _f(m, h):
@@ -66,8 +66,10 @@ def test_tiny_chunk_mapped_equals_vmapped():
     out = {}
     for mode in ("vmap", "map"):
         tr = shared_make_train(cfg.replace(member_map=mode), env)
-        state = jax.jit(tr.init)(key)
-        out[mode] = jax.jit(tr.train_chunk)(state, hp)
+        # the jits train.run compiles: the vmapped chunk is then test_train's tiny 2-seed
+        # program, which the persistent compilation cache holds by the time this file runs
+        init_fn, chunk_fn, hp_d, _, _ = shared_shard_train(tr, key, hp)
+        out[mode] = chunk_fn(init_fn(key), hp_d)
     (s_v, m_v), (s_m, m_m) = out["vmap"], out["map"]
     assert set(m_v) == set(m_m)
     for name in ("q_mean", "critic_loss", "vq_loss", "train_success_any", "graph_nodes"):

@@ -16,7 +16,10 @@ SMALL = ["--episodes", "4", "--updates", "20", "--chunk", "10", "--eval-every", 
          "--eval-goals", "16"]
 
 
-@pytest.mark.parametrize("extra", [["--preset", "tiny"], ["--preset", "tiny-viz"],
+# the image probe with its default (ego) camera in the slow run: the top-down case runs the
+# same image path (38 s a case on this CPU, session 45)
+@pytest.mark.parametrize("extra", [["--preset", "tiny"],
+                                   pytest.param(["--preset", "tiny-viz"], marks=pytest.mark.slow),
                                    ["--preset", "tiny-viz", "--camera", "topdown",
                                     "--env-kw", "fov_deg=100"]])
 def test_probe_rows(extra, tmp_path):

@@ -178,7 +178,7 @@ def image_agent():
     agent = make_agent("td3", int(np.prod(IMG)), 2, [-1, -1], [1, 1], hidden=(16, 16),
                        image_shape=IMG, encoder_features=8, encoder_filters=8,
                        encoder_strides=(2, 2), conv_impl="xla")
-    return agent, agent.init(jax.random.key(0))
+    return agent, jax.jit(agent.init)(jax.random.key(0))  # jitted: eager dispatch is slower
 
 
 def test_pairwise_distance_encodes_each_image_once(image_agent):
@@ -332,9 +332,10 @@ def test_matmul_convs_give_the_image_agent_the_same_update(image_agent):
     mm = make_agent("td3", int(np.prod(IMG)), 2, [-1, -1], [1, 1], hidden=(16, 16),
                     image_shape=IMG, encoder_features=8, encoder_filters=8,
                     encoder_strides=(2, 2), conv_impl="matmul")
-    st_mm = mm.init(jax.random.key(0))
+    st_mm = jax.jit(mm.init)(jax.random.key(0))
     jax.tree.map(np.testing.assert_array_equal, st.critic_params, st_mm.critic_params)
-    np.testing.assert_allclose(agent.embed(st, batch.obs), mm.embed(st_mm, batch.obs),
+    np.testing.assert_allclose(jax.jit(agent.embed)(st, batch.obs),
+                               jax.jit(mm.embed)(st_mm, batch.obs),
                                rtol=1e-5, atol=1e-5)
     upd = lambda ag, s: jax.jit(lambda s: ag.update(s, batch, batch, k[3], hp, jnp.int32(0)))(s)
     (new, m), (new_mm, m_mm) = upd(agent, st), upd(mm, st_mm)
@@ -366,7 +367,7 @@ def test_conv_dtype_bfloat16_runs_the_encoder_convolutions_in_bfloat16(trainer, 
         agent = make_agent("td3", int(np.prod(IMG)), 2, [-1, -1], [1, 1], hidden=(16, 16),
                            image_shape=IMG, encoder_features=8, encoder_filters=8,
                            encoder_strides=(2, 2), conv_dtype=name, conv_impl="xla")
-        st = agent.init(jax.random.key(0))
+        st = jax.jit(agent.init)(jax.random.key(0))
         nets[name] = st.critic_params
         q = lambda p: agent.critic.apply(p, img, img, act)
         out[name] = tuple(q(st.critic_params)) + (agent.critic.apply(st.critic_params, img,
@@ -406,7 +407,7 @@ def test_landmark_of_each_code_is_a_real_observation_that_quantises_to_it(traine
     colour = jnp.stack([i * 4, 255 - i * 4, (i * 37) % 256], -1).astype(jnp.uint8)
     images = jnp.broadcast_to(colour[:, None, None, :], (n,) + IMG)
     states = jnp.zeros((n, 6)).at[:, 0].set(jnp.arange(n, dtype=jnp.float32))
-    vq = trainer.vq.init(jax.random.key(5))
+    vq = jax.jit(trainer.vq.init)(jax.random.key(5))
     k = CFG.num_codes
     # codes at the latents of k spread candidates (as dead-code resampling would place them)
     vq = vq.replace(codebook=trainer.vq.encode(vq, images[:: n // k]))
@@ -448,7 +449,7 @@ def _disc_states(key, centre, n, radius):
 
 
 def test_kde_on_vq_latents_is_finite_and_drops_when_achieved_covers_the_goal(trainer, env):
-    vq = trainer.vq.init(jax.random.key(8))
+    vq = jax.jit(trainer.vq.init)(jax.random.key(8))
     g = jnp.asarray(env.final_goals[0])
     assert float(jnp.linalg.norm(g[:2])) > 5
     n = 100
@@ -476,11 +477,13 @@ def test_kde_space_reads_the_images_states_pixels_or_encodings(env):
     trs = {sp: shared_make_train(c, env, 1) for sp, c in cfgs.items()}
     tr = trs["state"]
     hp = jax.tree.map(lambda x: jnp.asarray(x)[0], train.members_of(cfgs["state"], {})[1])
-    m = tr.init_member(jax.random.key(3))
-    s0 = jax.vmap(env.reset)(jax.random.split(jax.random.key(4), CFG.num_envs))
-    ro, _ = tr._rollout(m, jax.random.key(5), hp, s0, jnp.ones(CFG.num_envs, bool),
-                        jnp.ones(CFG.num_envs, bool))
-    m = tr._store(m, ro)
+    # jitted, not eager: op-by-op dispatch of the member's init and the rollout (MJX step and
+    # ray caster) cost 52 s of this test against 19 s compiled (session 45)
+    m = jax.jit(tr.init_member)(jax.random.key(3))
+    s0 = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(4), CFG.num_envs))
+    on = jnp.ones(CFG.num_envs, bool)
+    ro, _ = jax.jit(lambda mm, h, s: tr._rollout(mm, jax.random.key(5), h, s, on, on))(m, hp, s0)
+    m = jax.jit(tr._store)(m, ro)
     ks = jax.random.split(jax.random.key(6), 3)
     got = {sp: float(jax.jit(lambda mm, h, k0, k1, k2, t=t: t.image_kl(mm, k0, k1, k2, h))(
         m, hp, *ks)) for sp, t in trs.items()}
@@ -633,7 +636,7 @@ def test_stored_goal_conditioned_stores_the_waypoint_states_the_agent_acted_on(r
     m = jax.tree.map(lambda x: x[0], state.members)
     m = m.replace(buffer=cond.buffer.init())  # the conditioned buffer's structure
     hp = hparams_from_config(cond.cfg)
-    s0 = cond._reset(jax.random.key(4))
+    s0 = jax.jit(cond._reset)(jax.random.key(4))
     ro, plan = jax.jit(lambda m, k, s: cond._rollout(m, k, hp, s, False, True))(
         m, jax.random.key(5), s0)
     _, wp_states = jax.jit(lambda m, s: cond._plan_image(m, hp, s.obs, s.goal, s.goal_state))(

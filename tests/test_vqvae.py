@@ -126,8 +126,12 @@ def test_depth_to_space_fills_each_block_from_one_pixels_channels():
             np.testing.assert_array_equal(y[:, a::2, b::2, :], xn[..., (2 * a + b) * 2:(2 * a + b) * 2 + 2])
 
 
-@pytest.mark.parametrize("upsample,conv_dtype", [("subpixel", "float32"), ("transpose", "float32"),
-                                                 ("subpixel", "bfloat16")])
+# the transposed decoder (an option, no preset's) learns in the slow run: on this CPU it
+# compiles and runs as nn.Conv transposes, 29 s of the default run (session 45); its shapes and
+# one update stay in test_conv_variant_shapes_and_step
+@pytest.mark.parametrize("upsample,conv_dtype", [
+    ("subpixel", "float32"), pytest.param("transpose", "float32", marks=pytest.mark.slow),
+    ("subpixel", "bfloat16")])
 def test_conv_decoders_learn_to_reconstruct(upsample, conv_dtype):
     """Both upsamplings, and the trainer's sub-pixel one with bfloat16 convolutions, fit four
     fixed 16x16 images from a data-initialised codebook: after 100 updates the reconstruction
@@ -168,7 +172,7 @@ def test_conv_dtype_bfloat16_runs_every_convolution_in_bfloat16():
         vq = make_vqvae(16 * 16 * 3, num_codes=4, code_dim=8, encoder="conv",
                         image_shape=(16, 16, 3), upsample="subpixel", conv_dtype=name,
                         conv_impl="xla")
-        state = vq.init(jax.random.PRNGKey(0))
+        state = jax.jit(vq.init)(jax.random.PRNGKey(0))
         params[name] = state.params
         jaxpr = jax.make_jaxpr(lambda s: vq.update(s, imgs, 1e-3))(state)
         convs = [e for e in eqns(jaxpr) if e.primitive.name == "conv_general_dilated"]
@@ -218,10 +222,10 @@ def test_vqvae_with_matmul_convs_is_the_nn_conv_vqvae_and_vmaps_without_grouped_
     for impl in ("xla", "matmul"):
         vq = make_vqvae(16 * 16 * 3, num_codes=4, code_dim=8, encoder="conv",
                         image_shape=(16, 16, 3), upsample="subpixel", conv_impl=impl)
-        state = vq.init(jax.random.PRNGKey(0))
+        state = jax.jit(vq.init)(jax.random.PRNGKey(0))  # jitted: eager dispatch is slower
         new, m = jax.jit(lambda s: vq.update(s, imgs, 1e-3))(state)
-        out[impl] = (state.params, new.params, m["loss"], vq.reconstruct(state, imgs))
-        states = jax.vmap(vq.init)(jax.random.split(jax.random.PRNGKey(3), 3))
+        out[impl] = (state.params, new.params, m["loss"], jax.jit(vq.reconstruct)(state, imgs))
+        states = jax.eval_shape(jax.vmap(vq.init), jax.random.split(jax.random.PRNGKey(3), 3))
         jaxprs[impl] = jax.make_jaxpr(jax.vmap(lambda s: vq.update(s, imgs, 1e-3)))(states)
     jax.tree.map(np.testing.assert_array_equal, out["xla"][0], out["matmul"][0])
     for a, b in ((out["xla"][2], out["matmul"][2]), (out["xla"][3], out["matmul"][3])):

@@ -17,7 +17,24 @@ One run of this script, for one config (the train CLI's flags; ``--preset`` and 
      step) binned by the goal's x-y distance from the start;
    - **distance**: the graph critic's TemporalDist(o_t -> o_{t+k}) over stored episode pairs
      k steps apart (median per k) and its Spearman rank correlation with k;
-3. prints a table and writes ``--out`` (JSON: config, per-evaluation rows).
+   - **maze check** (session 46): those pairs against their free-space maze geodesic, as
+     ``inspect_run.geodesic_check`` reads a run's buffer (pairs farther than goal radius + 1:
+     median ``(d + 1) / (geodesic - goal_radius)``, share below 1), and the same figures and the
+     Spearman rank correlation with the geodesic over ``--cross-pairs`` pairs whose two ends come
+     from *different* episodes (``inspect_run.node_pair_check``'s measure; the graph's landmark
+     pairs are mostly such pairs, which HER's future goals never train on). A critic that reads
+     cross pairs far shorter than within-episode pairs of the same geodesic compresses the
+     graph;
+3. with ``--policy-updates`` U > 0 (session 46), a second phase of U updates that adds the
+   agent's own episodes: before each chunk, ``--policy-rounds`` rounds of ``num_envs``
+   episodes with the exploring policy towards goals at stored random-episode states (near
+   goals, as the -Viz curricula's were), into the same buffer. Once the policy reaches such
+   goals it stays at them for the rest of the episode, as the -Viz runs' agents did (63-72 %
+   of their buffer pairs 128 steps apart had not moved): does that data compress the critic's
+   cross-episode distances? Evaluations go on every ``--eval-every`` updates, on the same
+   goals and pairs; rows of this phase carry ``phase`` "policy" and ``policy_stay``, the share
+   of the new episodes' pairs 128 steps apart (or the horizon) that moved less than 0.1;
+4. prints a table and writes ``--out`` (JSON: config, per-evaluation rows).
 
     python benchmarks/offline_probe.py --preset default --out /tmp/probe_state.json
     python benchmarks/offline_probe.py --preset PointNMaze-Viz --image-size 32 \
@@ -42,11 +59,15 @@ import numpy as np
 import scipy.stats
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from cqm_jax import config as config_lib  # noqa: E402
 from cqm_jax import train as train_lib  # noqa: E402
 from cqm_jax.baseline import is_image_env  # noqa: E402
 from cqm_jax.trainer import hparams_from_config, make_train  # noqa: E402
+from envs_mjx import maze as maze_lib  # noqa: E402
+from envs_mjx import point as point_lib  # noqa: E402
+from inspect_run import geodesic_check, rank_corr  # noqa: E402
 
 GAPS = (1, 2, 4, 8, 16, 32, 64, 128)  # those up to the horizon
 ENV_KW = ("fov_deg", "tilt_deg", "camera_height")
@@ -61,6 +82,15 @@ def parse(argv):
     own.add_argument("--eval-goals", type=int, default=256)
     own.add_argument("--chunk", type=int, default=500)
     own.add_argument("--probe-seed", type=int, default=0)
+    own.add_argument("--policy-updates", type=int, default=0,
+                     help="a second phase of updates with the agent's own episodes added "
+                          "(0: none)")
+    own.add_argument("--policy-rounds", type=int, default=1,
+                     help="rounds of num_envs policy episodes collected before each chunk of "
+                          "the policy phase")
+    own.add_argument("--cross-pairs", type=int, default=1024,
+                     help="pairs of observations from two different stored episodes for the "
+                          "maze check")
     own.add_argument("--out", default=None)
     own.add_argument("--camera", choices=("preset", "topdown"), default="preset",
                      help="image envs: 'topdown' swaps the preset's camera for a top-down one "
@@ -70,9 +100,15 @@ def parse(argv):
                      help="image envs: a camera setting of envs_mjx.vision.VisionPointMazeEnv "
                           "(fov_deg, tilt_deg, camera_height), repeatable")
     args, rest = own.parse_known_args(argv)
-    for name in ("episodes", "updates", "eval_every", "eval_goals", "chunk"):
+    for name in ("episodes", "updates", "eval_every", "eval_goals", "chunk", "cross_pairs"):
         if getattr(args, name) <= 0:
             raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
+    for name in ("policy_updates", "policy_rounds"):
+        if getattr(args, name) < 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    if args.policy_updates % args.chunk:
+        raise ValueError(f"--policy-updates ({args.policy_updates}) must be a multiple of "
+                         f"--chunk ({args.chunk})")
     if args.updates % args.chunk or args.eval_every % args.chunk:
         raise ValueError(f"--updates ({args.updates}) and --eval-every ({args.eval_every}) "
                          f"must be multiples of --chunk ({args.chunk})")
@@ -100,6 +136,17 @@ def spearman(a, b):
     return float(scipy.stats.spearmanr(a, b).statistic)
 
 
+def cross_episode_pairs(rng, n_ep: int, h: int, n: int):
+    """``n`` pairs of (episode, step) indices, (2, n) each: the episodes of a pair differ
+    (uniform over the other ``n_ep - 1``), the steps uniform in [0, h]."""
+    if n_ep < 2:
+        raise ValueError(f"the maze check's cross-episode pairs need >= 2 stored episodes, "
+                         f"got {n_ep}")
+    ce = rng.integers(0, n_ep, (2, n))
+    ce[1] = (ce[0] + rng.integers(1, n_ep, n)) % n_ep
+    return ce, rng.integers(0, h + 1, (2, n))
+
+
 def main(argv=None):
     args, cfg = parse(sys.argv[1:] if argv is None else argv)
     kw = dict(args.env_kw)
@@ -117,6 +164,12 @@ def main(argv=None):
     if n_rounds * n_env > buffer.n_episodes:
         raise ValueError(f"--episodes {args.episodes}: the buffer holds {buffer.n_episodes} "
                          f"episodes (--buffer-size {cfg.buffer_size})")
+    n_policy = (args.policy_updates // args.chunk) * args.policy_rounds * n_env
+    if (n_rounds * n_env + n_policy) > buffer.n_episodes:
+        raise ValueError(f"--policy-updates {args.policy_updates} with --policy-rounds "
+                         f"{args.policy_rounds}: {n_rounds * n_env} random and {n_policy} policy "
+                         f"episodes, the buffer holds {buffer.n_episodes} "
+                         f"(--buffer-size {cfg.buffer_size})")
     key = jax.random.PRNGKey(args.probe_seed)
     k_agent, k_data, k_train, k_eval = jax.random.split(key, 4)
     agent_state, buf = agent.init(k_agent), buffer.init()
@@ -136,7 +189,7 @@ def main(argv=None):
     n_ep = int(buf.size)
 
     @jax.jit
-    def train_chunk(agent_state, k, first):
+    def train_chunk(agent_state, buf, k, first):
         return base.update_steps(agent_state, buf, k, hp, args.chunk, cfg.batch_size,
                                  first_step=first)
 
@@ -145,6 +198,22 @@ def main(argv=None):
     ge = rng.integers(0, n_ep, args.eval_goals)
     gt = rng.integers(1, h + 1, args.eval_goals)
     goal_states = jnp.asarray(np.asarray(states_all)[ge, gt])
+
+    @jax.jit
+    def collect_policy(agent_state, buf, k):
+        """num_envs exploring episodes towards goals at uniform stored random-episode states;
+        returns the share of their (t, t + gap) pairs, gap the longest probe gap, that moved
+        less than 0.1 (the agent stayed)."""
+        k_e, k_t, k_r = jax.random.split(k, 3)
+        ge_ = jax.random.randint(k_e, (n_env,), 0, n_ep)
+        gt_ = jax.random.randint(k_t, (n_env,), 1, h + 1)
+        ro = base.rollout(agent_state, k_r, hp, random_actions=False, explore=True,
+                          reset_goals=states_all[ge_, gt_])
+        st = ro.states if image else ro.obs
+        xy_r = env.xy(st)
+        g = gap_list[-1]
+        stay = jnp.mean(jnp.linalg.norm(xy_r[:, g:] - xy_r[:, :-g], axis=-1) < 0.1)
+        return agent.observe(agent_state, ro.obs, hp), base.store(buf, ro), stay
 
     @jax.jit
     def reach(agent_state, k):
@@ -167,9 +236,43 @@ def main(argv=None):
     xy = np.asarray(env.xy(states_all))
     xy_d = np.linalg.norm(xy[pe, pt] - xy[pe, pt + gaps], axis=-1)
 
+    # the maze check: within-episode pairs (the gaps above) and cross-episode pairs
+    pair_xy = np.stack([xy[pe, pt], xy[pe, pt + gaps]], axis=2)  # (K, P, 2, 2)
+    ce, ct = cross_episode_pairs(rng, n_ep, h, args.cross_pairs)
+    c_i, c_j = obs_np[ce[0], ct[0]], obs_np[ce[1], ct[1]]
+    cross_xy = np.stack([xy[ce[0], ct[0]], xy[ce[1], ct[1]]], axis=1)[None]  # (1, P, 2, 2)
+    spec = env.spec
+    radius = point_lib.AGENT_RADIUS
+    cross_geo = maze_lib.free_space_geodesic(spec, cross_xy[0, :, 0], cross_xy[0, :, 1], radius)
+    cross_euc = np.linalg.norm(cross_xy[0, :, 0] - cross_xy[0, :, 1], axis=-1)
+    geo_bins = ((0.0, 1.4), (1.4, 3.0), (3.0, 5.0), (5.0, 8.0), (8.0, 100.0))
+
     @jax.jit
     def distances(agent_state):
         return agent.temporal_distance(agent_state, o_i, o_j)
+
+    @jax.jit
+    def cross_distances(agent_state):
+        return agent.temporal_distance(agent_state, c_i, c_j)
+
+    def maze_check(d, cd):
+        within = geodesic_check(d, pair_xy, spec, env.goal_radius, radius)
+        cross = {k: v[0] for k, v in geodesic_check(cd[None], cross_xy, spec, env.goal_radius,
+                                                    radius).items()}
+        cross["rank_corr"] = rank_corr(cd, cross_geo)
+        cross["median_td_by_geodesic"] = [
+            {"lo": lo, "hi": hi, "n": int(((cross_geo >= lo) & (cross_geo < hi)).sum()),
+             "td": float(np.median(cd[(cross_geo >= lo) & (cross_geo < hi)]))
+             if ((cross_geo >= lo) & (cross_geo < hi)).any() else None}
+            for lo, hi in geo_bins]
+        # pairs round a wall: the geodesic at least twice the straight line
+        wall = np.isfinite(cross_geo) & (cross_geo > 2 * cross_euc) & (cross_geo > env.goal_radius + 1)
+        cross["walled_count"] = int(wall.sum())
+        cross["walled_ratio"] = (float(np.median((cd[wall] + 1) / (cross_geo[wall] - env.goal_radius)))
+                                 if wall.any() else None)
+        return {"within_ratio": within["ratio"], "within_below": within["below"],
+                "within_count": within["count"], "within_geodesic": within["geodesic"],
+                "cross": cross}
 
     rows = []
 
@@ -177,13 +280,16 @@ def main(argv=None):
         succ, succ_any, sd, fd = (np.asarray(x) for x in reach(agent_state,
                                                                jax.random.fold_in(k_eval, n_upd)))
         d = np.asarray(distances(agent_state))
-        row = {"updates": n_upd, "train_s": round(train_s, 1),
+        cd = np.asarray(cross_distances(agent_state))
+        mc = maze_check(d, cd)
+        row = {"updates": n_upd, "phase": "random", "train_s": round(train_s, 1),
                "success": float(succ.mean()), "success_any": float(succ_any.mean()),
                "final_distance": float(fd.mean()), "start_distance": float(sd.mean()),
                "bins": [], "median_td_by_gap": {str(g): float(np.median(d[i]))
                                                 for i, g in enumerate(gap_list)},
                "spearman_td_gap": spearman(d.ravel(), gaps.ravel()),
                "spearman_td_xy": spearman(d.ravel(), xy_d.ravel()),
+               "maze_check": mc,
                **{k: float(v) for k, v in (metrics or {}).items()}}
         for lo, hi in BINS:
             m = (sd >= lo) & (sd < hi)
@@ -198,12 +304,21 @@ def main(argv=None):
               f"any {row['success_any']:.2f} final_d {row['final_distance']:.2f} | by start-goal "
               f"distance {b} | median TD by gap {td} | rho(gap) {row['spearman_td_gap']:.2f} "
               f"rho(xy) {row['spearman_td_xy']:.2f}", flush=True)
+        cr = mc["cross"]
+        wr = [r for r, c in zip(mc["within_ratio"], mc["within_count"]) if c]
+        tdg = " ".join(f"{b['lo']:g}-{b['hi']:g}:{_fmt(b['td'])}({b['n']})"
+                       for b in cr["median_td_by_geodesic"])
+        print(f"[probe]   maze check: within-episode (d+1)/(geo-r) by gap "
+              f"{' '.join(f'{r:.2f}' for r in wr)} | cross-episode ratio {_fmt(cr['ratio'])} "
+              f"below {_fmt(cr['below'])} (n {cr['count']}) rho(geo) {_fmt(cr['rank_corr'])} "
+              f"walled {_fmt(cr['walled_ratio'])} (n {cr['walled_count']}) | cross median TD by "
+              f"geodesic {tdg}", flush=True)
 
     evaluate(0, None, 0.0)
     t_train, done = 0.0, 0
     while done < args.updates:
         t0 = time.time()
-        agent_state, met = train_chunk(agent_state, jax.random.fold_in(k_train, done),
+        agent_state, met = train_chunk(agent_state, buf, jax.random.fold_in(k_train, done),
                                        jnp.int32(done))
         jax.block_until_ready(agent_state)
         t_train += time.time() - t0
@@ -211,6 +326,27 @@ def main(argv=None):
         if done % args.eval_every == 0:
             evaluate(done, {k: met[k] for k in ("critic_loss", "graph_critic_loss", "q_mean") if k in met},
                      t_train)
+    k_pol, stays = jax.random.fold_in(k_data, 10 ** 6), []
+    while done < args.updates + args.policy_updates:
+        for r in range(args.policy_rounds):
+            agent_state, buf, stay = collect_policy(agent_state, buf,
+                                                    jax.random.fold_in(k_pol, done * 97 + r))
+            stays.append(float(stay))
+        t0 = time.time()
+        agent_state, met = train_chunk(agent_state, buf, jax.random.fold_in(k_train, done),
+                                       jnp.int32(done))
+        jax.block_until_ready(agent_state)
+        t_train += time.time() - t0
+        done += args.chunk
+        if done % args.eval_every == 0 or done == args.updates + args.policy_updates:
+            evaluate(done, {k: met[k] for k in ("critic_loss", "graph_critic_loss", "q_mean")
+                            if k in met}, t_train)
+            rows[-1].update(phase="policy", policy_stay=float(np.mean(stays)),
+                            policy_episodes=len(stays) * n_env)
+            stays = []
+            print(f"[probe]   policy phase: {rows[-1]['policy_episodes']} new episodes since "
+                  f"the last evaluation, share of pairs {gap_list[-1]} steps apart that did not "
+                  f"move {rows[-1]['policy_stay']:.2f}", flush=True)
     if args.out:
         with open(args.out, "w") as f:
             json.dump({"config": {k: (list(v) if isinstance(v, tuple) else v)

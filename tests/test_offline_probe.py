@@ -13,7 +13,7 @@ sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 import offline_probe  # noqa: E402
 
 SMALL = ["--episodes", "4", "--updates", "20", "--chunk", "10", "--eval-every", "10",
-         "--eval-goals", "16"]
+         "--eval-goals", "16", "--cross-pairs", "32"]
 
 
 # the image probe with its default (ego) camera in the slow run: the top-down case runs the
@@ -44,6 +44,40 @@ def test_probe_rows(extra, tmp_path):
     # training moved something: the graph critic's distances differ after updates
     assert rows[0]["median_td_by_gap"] != rows[-1]["median_td_by_gap"]
     assert "graph_critic_loss" in rows[-1] and "critic_loss" in rows[-1]
+    # the maze check: per gap for the within-episode pairs, one set for the cross pairs
+    for r in rows:
+        mc = r["maze_check"]
+        assert len(mc["within_ratio"]) == len(r["median_td_by_gap"]) == len(mc["within_count"])
+        cr = mc["cross"]
+        assert sum(b["n"] for b in cr["median_td_by_geodesic"]) <= 32
+        assert 0 <= cr["walled_count"] <= cr["count"] <= 32
+        if cr["count"]:
+            assert cr["ratio"] > 0.0 and 0.0 <= cr["below"] <= 1.0
+    assert rows[0]["maze_check"]["cross"] != rows[-1]["maze_check"]["cross"]
+
+
+def test_probe_policy_phase_adds_the_agents_episodes(tmp_path):
+    rows = offline_probe.main(SMALL + ["--preset", "tiny", "--policy-updates", "20",
+                                       "--policy-rounds", "2"])
+    assert [(r["updates"], r["phase"]) for r in rows] == [
+        (0, "random"), (10, "random"), (20, "random"), (30, "policy"), (40, "policy")]
+    for r in rows[3:]:
+        assert r["policy_episodes"] == 2 * 2  # a chunk between evaluations: 2 rounds of 2 envs
+        assert 0.0 <= r["policy_stay"] <= 1.0
+    assert rows[-1]["median_td_by_gap"] != rows[2]["median_td_by_gap"]
+
+
+def test_cross_episode_pairs_come_from_two_episodes():
+    rng = np.random.default_rng(3)
+    ce, ct = offline_probe.cross_episode_pairs(rng, 5, 7, 4000)
+    assert ce.shape == ct.shape == (2, 4000)
+    assert np.all(ce[0] != ce[1])
+    assert ce.min() == 0 and ce.max() == 4 and ct.min() == 0 and ct.max() == 7
+    # the second episode is uniform over the other four
+    counts = np.bincount((ce[1] - ce[0]) % 5, minlength=5)
+    assert counts[0] == 0 and counts[1:].min() > 900
+    with pytest.raises(ValueError, match=">= 2 stored episodes, got 1"):
+        offline_probe.cross_episode_pairs(rng, 1, 7, 4)
 
 
 def test_probe_refuses_bad_flags():
@@ -53,6 +87,15 @@ def test_probe_refuses_bad_flags():
         offline_probe.main(["--preset", "tiny", "--eval-goals", "0"])
     with pytest.raises(ValueError, match="--episodes 400: the buffer holds 20 episodes"):
         offline_probe.main(["--preset", "tiny", "--episodes", "400"])
+    with pytest.raises(ValueError, match="--policy-updates 15 must be|--policy-updates \\(15\\)"):
+        offline_probe.main(["--preset", "tiny", "--policy-updates", "15", "--chunk", "10",
+                            "--updates", "10", "--eval-every", "10"])
+    with pytest.raises(ValueError, match="16 random and 20 policy episodes, the buffer holds 20"):
+        offline_probe.main(["--preset", "tiny", "--episodes", "16", "--updates", "10",
+                            "--chunk", "10", "--eval-every", "10", "--policy-updates", "50",
+                            "--policy-rounds", "2"])
+    with pytest.raises(ValueError, match="--policy-rounds must be >= 0, got -1"):
+        offline_probe.main(["--preset", "tiny", "--policy-rounds", "-1"])
 
 
 def test_probe_topdown_camera_needs_an_image_env():

@@ -25,6 +25,15 @@ One run of this script, for one config (the train CLI's flags; ``--preset`` and 
      pairs are mostly such pairs, which HER's future goals never train on). A critic that reads
      cross pairs far shorter than within-episode pairs of the same geodesic compresses the
      graph;
+   - **graph check** (session 46): ``--graph-nodes`` stored observations (drawn once) as the
+     landmarks of ``graph.build_graph`` (the run's cutoff), with ``graph_hop_cost`` 0 and 1,
+     the start the first observation of a stored episode; per hop cost the largest finite
+     geodesic from the start, the Spearman rank correlation of the graph geodesic from the
+     start with the maze geodesic from it, the median maze geodesic of Eq. 5's top-k nodes
+     (the ``--top-k`` farthest by graph geodesic) against that of the top-k by maze geodesic,
+     and the edge count. A critic that reads pairs less than a step apart as 0 (as the graph
+     critic's reach-terminal target teaches it) makes a chain of such hops cost nothing at hop
+     cost 0, so a dense set of landmarks collapses the geodesics from the start;
 3. with ``--policy-updates`` U > 0 (session 46), a second phase of U updates that adds the
    agent's own episodes: before each chunk, ``--policy-rounds`` rounds of ``num_envs``
    episodes with the exploring policy towards goals at stored random-episode states (near
@@ -33,7 +42,8 @@ One run of this script, for one config (the train CLI's flags; ``--preset`` and 
    of their buffer pairs 128 steps apart had not moved): does that data compress the critic's
    cross-episode distances? Evaluations go on every ``--eval-every`` updates, on the same
    goals and pairs; rows of this phase carry ``phase`` "policy" and ``policy_stay``, the share
-   of the new episodes' pairs 128 steps apart (or the horizon) that moved less than 0.1;
+   of the new episodes' pairs 128 steps apart (the longest gap) within the goal radius of each
+   other (``inspect_run``'s pairs that did not move);
 4. prints a table and writes ``--out`` (JSON: config, per-evaluation rows).
 
     python benchmarks/offline_probe.py --preset default --out /tmp/probe_state.json
@@ -64,6 +74,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from cqm_jax import config as config_lib  # noqa: E402
 from cqm_jax import train as train_lib  # noqa: E402
 from cqm_jax.baseline import is_image_env  # noqa: E402
+from cqm_jax import graph as graph_lib  # noqa: E402
 from cqm_jax.trainer import hparams_from_config, make_train  # noqa: E402
 from envs_mjx import maze as maze_lib  # noqa: E402
 from envs_mjx import point as point_lib  # noqa: E402
@@ -82,6 +93,8 @@ def parse(argv):
     own.add_argument("--eval-goals", type=int, default=256)
     own.add_argument("--chunk", type=int, default=500)
     own.add_argument("--probe-seed", type=int, default=0)
+    own.add_argument("--graph-nodes", type=int, default=128,
+                     help="landmarks (stored observations) of the graph check")
     own.add_argument("--policy-updates", type=int, default=0,
                      help="a second phase of updates with the agent's own episodes added "
                           "(0: none)")
@@ -100,7 +113,8 @@ def parse(argv):
                      help="image envs: a camera setting of envs_mjx.vision.VisionPointMazeEnv "
                           "(fov_deg, tilt_deg, camera_height), repeatable")
     args, rest = own.parse_known_args(argv)
-    for name in ("episodes", "updates", "eval_every", "eval_goals", "chunk", "cross_pairs"):
+    for name in ("episodes", "updates", "eval_every", "eval_goals", "chunk", "cross_pairs",
+                 "graph_nodes"):
         if getattr(args, name) <= 0:
             raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
     for name in ("policy_updates", "policy_rounds"):
@@ -145,6 +159,15 @@ def cross_episode_pairs(rng, n_ep: int, h: int, n: int):
     ce = rng.integers(0, n_ep, (2, n))
     ce[1] = (ce[0] + rng.integers(1, n_ep, n)) % n_ep
     return ce, rng.integers(0, h + 1, (2, n))
+
+
+def to_candidate_order(graph, values):
+    """Per-node ``values`` (N,) of a ``build_graph`` graph built without ``cand_codes``, put
+    back in the candidates' order: the sparsification orders the nodes, and ``node_code`` is
+    then each node's candidate index. Candidates that are no node get inf."""
+    n = values.shape[0]
+    slot = jnp.where(graph.node_mask, graph.node_code, n)
+    return jnp.full(n, jnp.inf, values.dtype).at[slot].set(values, mode="drop")
 
 
 def main(argv=None):
@@ -202,8 +225,8 @@ def main(argv=None):
     @jax.jit
     def collect_policy(agent_state, buf, k):
         """num_envs exploring episodes towards goals at uniform stored random-episode states;
-        returns the share of their (t, t + gap) pairs, gap the longest probe gap, that moved
-        less than 0.1 (the agent stayed)."""
+        returns the share of their (t, t + gap) pairs, gap the longest probe gap, whose x-y
+        lie within the goal radius (``inspect_run``'s pairs that did not move)."""
         k_e, k_t, k_r = jax.random.split(k, 3)
         ge_ = jax.random.randint(k_e, (n_env,), 0, n_ep)
         gt_ = jax.random.randint(k_t, (n_env,), 1, h + 1)
@@ -212,7 +235,7 @@ def main(argv=None):
         st = ro.states if image else ro.obs
         xy_r = env.xy(st)
         g = gap_list[-1]
-        stay = jnp.mean(jnp.linalg.norm(xy_r[:, g:] - xy_r[:, :-g], axis=-1) < 0.1)
+        stay = jnp.mean(jnp.linalg.norm(xy_r[:, g:] - xy_r[:, :-g], axis=-1) <= env.goal_radius)
         return agent.observe(agent_state, ro.obs, hp), base.store(buf, ro), stay
 
     @jax.jit
@@ -246,6 +269,51 @@ def main(argv=None):
     cross_geo = maze_lib.free_space_geodesic(spec, cross_xy[0, :, 0], cross_xy[0, :, 1], radius)
     cross_euc = np.linalg.norm(cross_xy[0, :, 0] - cross_xy[0, :, 1], axis=-1)
     geo_bins = ((0.0, 1.4), (1.4, 3.0), (3.0, 5.0), (5.0, 8.0), (8.0, 100.0))
+
+    # the graph check: landmarks at stored observations, the start at a stored first one
+    gn = args.graph_nodes
+    if cfg.top_k > gn:
+        raise ValueError(f"--graph-nodes {gn}: Eq. 5's top-k ({cfg.top_k}) needs at least as "
+                         f"many landmarks")
+    gsel = (rng.integers(0, n_ep, gn), rng.integers(0, h + 1, gn))
+    node_obs, node_xy = obs_np[gsel], xy[gsel]
+    start_obs, start_xy = obs_np[0, 0], xy[0, 0]
+    node_geo = maze_lib.free_space_geodesic(spec, np.broadcast_to(start_xy, node_xy.shape),
+                                            node_xy, radius)
+    ideal_top = float(np.median(np.sort(node_geo[np.isfinite(node_geo)])[-cfg.top_k:]))
+
+    @jax.jit
+    def graph_geodesics(agent_state):
+        emb = agent.embed(agent_state, node_obs)
+        e0 = agent.embed(agent_state, start_obs)
+        dist = lambda a, b: agent.distance_from_embeddings(agent_state, a, b)
+        pair = lambda a, b: dist(a[:, None], b[None])
+        out = []
+        for hop in (0.0, 1.0):
+            g = graph_lib.build_graph(emb, jnp.ones(gn, bool), pair, max_nodes=gn,
+                                      cutoff=cfg.cutoff, hop_cost=hop)
+            # the sparsification orders the nodes; node_code is each one's candidate index
+            geo = graph_lib.geodesic_from_start(g, e0, dist, True, hop)
+            out.append((to_candidate_order(g, geo), jnp.sum(jnp.isfinite(g.edge_dist))))
+        return out, dist(e0[None], emb)
+
+    def graph_check(agent_state):
+        per_hop, direct = graph_geodesics(agent_state)
+        direct = np.asarray(direct, np.float64)
+        res = {"ideal_top_k_maze_geodesic": ideal_top,
+               "direct": {"max": float(direct.max()), "rank_corr": rank_corr(direct, node_geo),
+                          "top_k_maze_geodesic": float(np.median(
+                              node_geo[np.argsort(direct)[-cfg.top_k:]]))}}
+        for hop, (geo, edges) in zip((0, 1), per_hop):
+            geo = np.asarray(geo, np.float64)
+            fin = np.isfinite(geo)
+            top = np.argsort(np.where(fin, geo, -np.inf))[-cfg.top_k:]
+            res[f"hop{hop}"] = {
+                "max_geodesic": float(geo[fin].max()) if fin.any() else None,
+                "reachable": int(fin.sum()), "edges": int(edges),
+                "rank_corr": rank_corr(geo, node_geo),
+                "top_k_maze_geodesic": float(np.median(node_geo[top]))}
+        return res
 
     @jax.jit
     def distances(agent_state):
@@ -282,6 +350,7 @@ def main(argv=None):
         d = np.asarray(distances(agent_state))
         cd = np.asarray(cross_distances(agent_state))
         mc = maze_check(d, cd)
+        gc = graph_check(agent_state)
         row = {"updates": n_upd, "phase": "random", "train_s": round(train_s, 1),
                "success": float(succ.mean()), "success_any": float(succ_any.mean()),
                "final_distance": float(fd.mean()), "start_distance": float(sd.mean()),
@@ -289,7 +358,7 @@ def main(argv=None):
                                                 for i, g in enumerate(gap_list)},
                "spearman_td_gap": spearman(d.ravel(), gaps.ravel()),
                "spearman_td_xy": spearman(d.ravel(), xy_d.ravel()),
-               "maze_check": mc,
+               "maze_check": mc, "graph_check": gc,
                **{k: float(v) for k, v in (metrics or {}).items()}}
         for lo, hi in BINS:
             m = (sd >= lo) & (sd < hi)
@@ -313,6 +382,14 @@ def main(argv=None):
               f"below {_fmt(cr['below'])} (n {cr['count']}) rho(geo) {_fmt(cr['rank_corr'])} "
               f"walled {_fmt(cr['walled_ratio'])} (n {cr['walled_count']}) | cross median TD by "
               f"geodesic {tdg}", flush=True)
+        print("[probe]   graph check (" + f"{gn} landmarks): " + " | ".join(
+            f"hop cost {hop}: max geodesic from the start {_fmt(gc[f'hop{hop}']['max_geodesic'])}, "
+            f"rho(maze) {_fmt(gc[f'hop{hop}']['rank_corr'])}, top-{cfg.top_k}'s maze geodesic "
+            f"{_fmt(gc[f'hop{hop}']['top_k_maze_geodesic'])}, {gc[f'hop{hop}']['edges']} edges"
+            for hop in (0, 1)) + f" | direct from the start: max {_fmt(gc['direct']['max'])}, "
+            f"rho(maze) {_fmt(gc['direct']['rank_corr'])}, top-{cfg.top_k}'s maze geodesic "
+            f"{_fmt(gc['direct']['top_k_maze_geodesic'])} | the maze's own top-{cfg.top_k} "
+            f"{_fmt(gc['ideal_top_k_maze_geodesic'])}", flush=True)
 
     evaluate(0, None, 0.0)
     t_train, done = 0.0, 0
@@ -345,8 +422,8 @@ def main(argv=None):
                             policy_episodes=len(stays) * n_env)
             stays = []
             print(f"[probe]   policy phase: {rows[-1]['policy_episodes']} new episodes since "
-                  f"the last evaluation, share of pairs {gap_list[-1]} steps apart that did not "
-                  f"move {rows[-1]['policy_stay']:.2f}", flush=True)
+                  f"the last evaluation, share of their pairs {gap_list[-1]} steps apart within the "
+                  f"goal radius {rows[-1]['policy_stay']:.2f}", flush=True)
     if args.out:
         with open(args.out, "w") as f:
             json.dump({"config": {k: (list(v) if isinstance(v, tuple) else v)

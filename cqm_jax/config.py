@@ -27,7 +27,8 @@ TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "
           "kde_bandwidth", "reachable_only", "early_resample", "vq_data_init", "start_landmark",
           "recent_counts", "waypoint_radius", "curriculum", "use_graph", "planning",
           "goal_convergence", "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal",
-          "agent_reach_terminal", "alpha_per_goal", "graph_hop_cost", "graph_random_goals")
+          "agent_reach_terminal", "alpha_per_goal", "graph_hop_cost", "graph_random_goals",
+          "goal_noise_free_space")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
@@ -230,6 +231,14 @@ class Config:
     # presets have none, and so do ours): a value > 0 (static switch, then traced) moves each
     # landmark's state and renders its image there (Trainer._noisy_image_goals).
     goal_noise: float = 2.0
+    # 1 (ours, session 46; state point mazes, traced): a noisy curriculum goal whose x-y lies in
+    # a wall (``env.in_free_space`` false) keeps its landmark unmoved, the rule the image envs
+    # always apply (Trainer._noisy_image_goals: a camera inside a wall shows nothing reachable);
+    # 0 (the default, SPEC step 1): the noise moves the goal wherever it lands, walls included.
+    # Why: the state spiral learns and the -Viz spiral stalls with its agent reaching its
+    # curriculum goals (62-100 % against 6-50 %); this rule is the one difference of the goal
+    # choice between the two that session 45's state-side copies kept.
+    goal_noise_free_space: float = 0.0
     eta_eps: float = 1e-3
     beta: float = -20.0
     kappa: float = 1.0
@@ -571,8 +580,11 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     for f in ("tau", "her_ratio", "graph_her_ratio", "graph_random_goals", "random_eps", "reachable_only",
               "early_resample", "vq_data_init", "start_landmark", "recent_counts",
               "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal",
-              "agent_reach_terminal", "alpha_per_goal"):
+              "agent_reach_terminal", "alpha_per_goal", "goal_noise_free_space"):
         need(0 <= getattr(cfg, f) <= 1, f, "must lie in [0, 1]")
+    need(cfg.goal_noise_free_space == 0 or not (is_image_env(cfg.env) or cfg.env.startswith("Ant")),
+         "goal_noise_free_space", "is for the state point mazes (image envs always keep a "
+         "landmark whose noisy goal lies in a wall; the ant has no free-space test)")
     for f in SWITCHES:
         need(getattr(cfg, f) in (0, 1), f, "must be 0 or 1 (false or true)")
     for f in ("expl_noise", "policy_noise", "noise_clip", "action_l2", "goal_noise", "kappa", "eta_eps"):

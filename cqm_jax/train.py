@@ -69,6 +69,7 @@ FIELD_HELP = {
     "sac_target_entropy": "SAC target entropy per action dimension (ours; -1: -|A|)",
     "her_ratio": "HER relabel ratio, agent critic", "graph_her_ratio": "HER ratio, graph critic",
     "graph_random_goals": "share of the graph critic's goals drawn from any episode of the buffer (HER 'random'; ours, 0 = off)",
+    "goal_noise_free_space": "1: a noisy curriculum goal in a wall keeps its landmark, as image envs do (state point mazes; ours, 0 = SPEC)",
     "num_codes": "VQ-VAE codebook size k", "code_dim": "VQ-VAE code dimension",
     "vq_hidden": "VQ-VAE MLP hidden sizes", "vq_buffer_size": "VQ buffer (recent) in transitions",
     "vq_batch_size": "VQ-VAE minibatch", "vq_updates_per_step": "VQ-VAE steps per env step",

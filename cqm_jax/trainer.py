@@ -137,6 +137,18 @@ class RunState:
     env_steps: jax.Array  # () int32, env steps collected per member
 
 
+def noisy_state_goals(env, goals, noise_xy, free_space):
+    """SPEC step 1's curriculum-goal noise for state envs: ``goals`` (..., obs) moved by
+    ``noise_xy`` (..., 2). With ``free_space`` on (traced 0/1, ``goal_noise_free_space``) a goal
+    whose moved x-y lies in a wall (``env.in_free_space`` false) stays where it was, as image
+    envs keep such a landmark; envs without ``in_free_space`` (the ant) always move it."""
+    moved = env.goal_noise_xy(goals, noise_xy)
+    if not hasattr(env, "in_free_space"):
+        return moved
+    keep = graph_lib.switch_on(free_space) & ~env.in_free_space(env.xy(moved))
+    return jnp.where(keep[..., None], goals, moved)
+
+
 def hparams_from_config(cfg: Config) -> dict:
     """The traced scalars of a config as float32 (names as the agent expects them)."""
     hp = {name: jnp.float32(getattr(cfg, name)) for name in TRACED}
@@ -293,7 +305,7 @@ class Trainer:
                                                             hp["reachable_only"])
         goal_c, idx = jax.vmap(pick)(jax.random.split(k_pick, n), d_start)
         noise = jax.random.uniform(k_noise, (n, 2), minval=-1.0, maxval=1.0) * hp["goal_noise"]
-        goal_c = env.goal_noise_xy(goal_c, noise)
+        goal_c = noisy_state_goals(env, goal_c, noise, hp["goal_noise_free_space"])
         use_final = ((jax.random.uniform(k_mix, (n,)) < m.alpha) | (idx < 0) | random_phase
                      | ~graph_lib.switch_on(hp["curriculum"]))
         return jnp.where(use_final[:, None], final_goal, goal_c), use_final

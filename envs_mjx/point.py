@@ -225,6 +225,14 @@ class PointMazeEnv(XYGoalTask):
                              done=(t >= self.horizon).astype(jnp.float32), qpos=qpos, qvel=qvel,
                              t=t, info={"success": reached.astype(jnp.float32)})
 
+    def in_free_space(self, xy: jax.Array, margin: float = AGENT_RADIUS) -> jax.Array:
+        """True where the point could stand at ``xy`` (..., 2): the square of half-side
+        ``margin`` around it lies in free cells (the wall rule keeps the point's centre
+        ``AGENT_RADIUS`` from every wall face, i.e. out of the wall cells grown by it)."""
+        offs = margin * jnp.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]], jnp.float32)
+        p = jnp.asarray(xy, jnp.float32)[..., None, :] + offs  # (..., 4, 2) the square's corners
+        return ~jnp.any(self.spec.is_wall_at(p[..., 0], p[..., 1], xp=jnp), axis=-1)
+
     def __repr__(self):
         return (f"PointMazeEnv({self.name!r}, horizon={self.horizon}, "
                 f"goal_radius={self.goal_radius}, n_goals={len(self.final_goals)})")

@@ -164,12 +164,8 @@ class VisionPointMazeEnv(XYGoalTask):
         return imgs.reshape(*lead, *self.observation_shape)
 
     def in_free_space(self, xy: jax.Array, margin: float = point_lib.AGENT_RADIUS) -> jax.Array:
-        """True where the point could stand at ``xy`` (..., 2): the square of half-side
-        ``margin`` around it lies in free cells (the wall rule keeps the point's centre
-        ``AGENT_RADIUS`` from every wall face, i.e. out of the wall cells grown by it)."""
-        offs = margin * jnp.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]], jnp.float32)
-        p = jnp.asarray(xy, jnp.float32)[..., None, :] + offs  # (..., 4, 2) the square's corners
-        return ~jnp.any(self.spec.is_wall_at(p[..., 0], p[..., 1], xp=jnp), axis=-1)
+        """The point env's :meth:`~envs_mjx.point.PointMazeEnv.in_free_space`."""
+        return self.inner.in_free_space(xy, margin)
 
     @functools.cached_property
     def final_goal_images(self) -> np.ndarray:

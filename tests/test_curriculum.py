@@ -188,3 +188,22 @@ def test_mixture_alpha_limits():
     betas = jnp.array([-20.0, -3.0])
     alphas = jax.vmap(a, in_axes=(None, 0, None))(jnp.asarray(10.0), betas, 1.0)  # traced beta
     np.testing.assert_allclose(alphas, [1.0, 1 / 7], rtol=1e-6)
+
+
+def test_noisy_state_goals_keep_a_goal_the_noise_puts_in_a_wall_only_when_asked():
+    import envs_mjx
+    from cqm_jax.trainer import noisy_state_goals
+
+    env = envs_mjx.make("PointNMaze", physics=False)  # the state env has the free-space test
+    goals = jnp.zeros((3, 6)).at[:, 2].set(0.3)  # at the start cell, heading 0.3
+    noise = jnp.asarray([[4.0, 0.0],     # into the next free cell
+                         [0.0, 4.0],     # into the wall above the start (N maze: (0, 4))
+                         [-5.0, 0.0]])   # out through the left border wall
+    free = np.asarray(env.in_free_space(noise))
+    np.testing.assert_array_equal(free, [True, False, False])
+    on = np.asarray(jax.jit(noisy_state_goals, static_argnums=0)(env, goals, noise, 1.0))
+    off = np.asarray(jax.jit(noisy_state_goals, static_argnums=0)(env, goals, noise, 0.0))
+    np.testing.assert_allclose(off[:, :2], np.asarray(noise))  # SPEC: moved wherever it lands
+    np.testing.assert_allclose(on[0, :2], [4.0, 0.0])
+    np.testing.assert_array_equal(on[1:], np.asarray(goals[1:]))  # kept, heading and all
+    assert np.all(off[:, 2] == np.float32(0.3))  # the noise moves the x-y part only

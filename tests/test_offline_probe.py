@@ -13,7 +13,7 @@ sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 import offline_probe  # noqa: E402
 
 SMALL = ["--episodes", "4", "--updates", "20", "--chunk", "10", "--eval-every", "10",
-         "--eval-goals", "16", "--cross-pairs", "32"]
+         "--eval-goals", "16", "--cross-pairs", "32", "--graph-nodes", "8", "--top-k", "3"]
 
 
 # the image probe with its default (ego) camera in the slow run: the top-down case runs the
@@ -54,6 +54,14 @@ def test_probe_rows(extra, tmp_path):
         if cr["count"]:
             assert cr["ratio"] > 0.0 and 0.0 <= cr["below"] <= 1.0
     assert rows[0]["maze_check"]["cross"] != rows[-1]["maze_check"]["cross"]
+    for r in rows:
+        gc = r["graph_check"]
+        for hop in ("hop0", "hop1"):
+            assert 1 <= gc[hop]["reachable"] <= 8 and gc[hop]["edges"] <= 8 * 7
+            assert gc[hop]["top_k_maze_geodesic"] <= gc["ideal_top_k_maze_geodesic"] + 1e-6
+        # the same edges either way; hop cost 1 adds at least one step to every geodesic
+        assert gc["hop0"]["edges"] == gc["hop1"]["edges"]
+        assert gc["hop1"]["max_geodesic"] >= gc["hop0"]["max_geodesic"] + 1.0 - 1e-5
 
 
 def test_probe_policy_phase_adds_the_agents_episodes(tmp_path):
@@ -65,6 +73,28 @@ def test_probe_policy_phase_adds_the_agents_episodes(tmp_path):
         assert r["policy_episodes"] == 2 * 2  # a chunk between evaluations: 2 rounds of 2 envs
         assert 0.0 <= r["policy_stay"] <= 1.0
     assert rows[-1]["median_td_by_gap"] != rows[2]["median_td_by_gap"]
+
+
+def test_graph_check_reads_geodesics_in_the_candidates_order():
+    # points on a line, distance |a - b|: on the complete graph every geodesic from the start
+    # at 0 is |x|; the farthest-point order puts the nodes in another order than the
+    # candidates, which to_candidate_order undoes
+    import jax.numpy as jnp
+    from cqm_jax import graph as graph_lib
+
+    x = jnp.asarray([[3.0], [-1.0], [0.5], [7.0], [-4.0], [2.0]])
+    pair = lambda a, b: jnp.abs(a[:, None, 0] - b[None, :, 0])
+    dist = lambda a, b: jnp.abs(a[..., 0] - b[..., 0])
+    g = graph_lib.build_graph(x, jnp.ones(6, bool), pair, max_nodes=6, cutoff=100.0)
+    assert not np.array_equal(np.asarray(g.node_code), np.arange(6))  # reordered
+    geo = graph_lib.geodesic_from_start(g, jnp.zeros(1), dist)
+    back = np.asarray(offline_probe.to_candidate_order(g, geo))
+    np.testing.assert_allclose(back, np.abs(np.asarray(x[:, 0])), atol=1e-6)
+    # a graph of fewer nodes than candidates leaves the others at inf
+    g3 = graph_lib.build_graph(x, jnp.ones(6, bool), pair, max_nodes=6, cutoff=100.0)
+    g3 = g3.replace(node_mask=g3.node_mask.at[0].set(False))
+    back3 = np.asarray(offline_probe.to_candidate_order(g3, geo))
+    assert np.isinf(back3[int(g.node_code[0])]) and np.isfinite(back3).sum() == 5
 
 
 def test_cross_episode_pairs_come_from_two_episodes():

@@ -631,6 +631,12 @@ def main(argv=None) -> int:
             if cfg.env not in envs_mjx.list_envs():
                 raise ValueError(f"env: unknown name {cfg.env!r}; known envs: {envs_mjx.list_envs()}")
             run_dir = args.run_dir or os.path.join("runs", f"{cfg.env}-{time.strftime('%Y%m%d-%H%M%S')}")
+            held = [n for n in ("config.json", "metrics.jsonl", "checkpoints")
+                    if os.path.exists(os.path.join(run_dir, n))]
+            if held:  # a new run would overwrite its metrics and checkpoints
+                raise ValueError(f"--run-dir: {run_dir!r} already holds a run ({', '.join(held)}); "
+                                 f"continue it with --resume {run_dir} (and --env-steps to extend "
+                                 f"it), or choose another directory")
         config_lib.validate(cfg, make_env(cfg).horizon)
         member_points(cfg, sweeps, ablations)  # --ablations / --sweep clashes, before building
     except (ValueError, OSError) as e:

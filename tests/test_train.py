@@ -1017,6 +1017,26 @@ def test_bad_sweeps_refused():
         train.members_of(CFG, {"critic_lr": [1e-3, -1.0]})
 
 
+def test_main_refuses_a_run_dir_that_holds_a_run(tmp_path, monkeypatch, capsys):
+    # a new run there would overwrite the old one's metrics and checkpoints (session 46 lost a
+    # CPU run's metrics so, passing --run-dir where --resume was meant)
+    def boom(*a, **k):
+        raise AssertionError("main reached run()")
+    monkeypatch.setattr(train, "run", boom)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "metrics.jsonl").write_text('{"env_steps": 4000}\n')
+    assert train.main(["--preset", "tiny", "--run-dir", str(run_dir), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "--run-dir" in err and str(run_dir) in err and "--resume" in err, err
+    assert (run_dir / "metrics.jsonl").read_text() == '{"env_steps": 4000}\n'
+    # an empty directory is fine
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(AssertionError, match="main reached run"):
+        train.main(["--preset", "tiny", "--run-dir", str(empty), "--no-progress"])
+
+
 @pytest.mark.parametrize("argv,needle", [
     (["--num-envs", "-3"], "num_envs"),
     (["--num-envs", "abc"], "'abc'"),

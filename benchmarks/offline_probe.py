@@ -393,19 +393,11 @@ def main(argv=None):
 
     evaluate(0, None, 0.0)
     t_train, done = 0.0, 0
-    while done < args.updates:
-        t0 = time.time()
-        agent_state, met = train_chunk(agent_state, buf, jax.random.fold_in(k_train, done),
-                                       jnp.int32(done))
-        jax.block_until_ready(agent_state)
-        t_train += time.time() - t0
-        done += args.chunk
-        if done % args.eval_every == 0:
-            evaluate(done, {k: met[k] for k in ("critic_loss", "graph_critic_loss", "q_mean") if k in met},
-                     t_train)
+    total = args.updates + args.policy_updates
     k_pol, stays = jax.random.fold_in(k_data, 10 ** 6), []
-    while done < args.updates + args.policy_updates:
-        for r in range(args.policy_rounds):
+    while done < total:
+        policy = done >= args.updates  # the policy phase: the agent's episodes join first
+        for r in range(args.policy_rounds if policy else 0):
             agent_state, buf, stay = collect_policy(agent_state, buf,
                                                     jax.random.fold_in(k_pol, done * 97 + r))
             stays.append(float(stay))
@@ -415,15 +407,16 @@ def main(argv=None):
         jax.block_until_ready(agent_state)
         t_train += time.time() - t0
         done += args.chunk
-        if done % args.eval_every == 0 or done == args.updates + args.policy_updates:
+        if done % args.eval_every == 0 or (policy and done == total):
             evaluate(done, {k: met[k] for k in ("critic_loss", "graph_critic_loss", "q_mean")
                             if k in met}, t_train)
-            rows[-1].update(phase="policy", policy_stay=float(np.mean(stays)),
-                            policy_episodes=len(stays) * n_env)
-            stays = []
-            print(f"[probe]   policy phase: {rows[-1]['policy_episodes']} new episodes since "
-                  f"the last evaluation, share of their pairs {gap_list[-1]} steps apart within the "
-                  f"goal radius {rows[-1]['policy_stay']:.2f}", flush=True)
+            if policy:
+                rows[-1].update(phase="policy", policy_stay=float(np.mean(stays)),
+                                policy_episodes=len(stays) * n_env)
+                stays = []
+                print(f"[probe]   policy phase: {rows[-1]['policy_episodes']} new episodes "
+                      f"since the last evaluation, share of their pairs {gap_list[-1]} steps "
+                      f"apart within the goal radius {rows[-1]['policy_stay']:.2f}", flush=True)
     if args.out:
         with open(args.out, "w") as f:
             json.dump({"config": {k: (list(v) if isinstance(v, tuple) else v)

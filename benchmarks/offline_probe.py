@@ -52,7 +52,8 @@ One run of this script, for one config (the train CLI's flags; ``--preset`` and 
         --out /tmp/probe_viz.json
 
 The probe's own flags: --episodes, --updates, --eval-every, --eval-goals, --chunk, --out,
---probe-seed, --camera, --env-kw. Everything else goes to the train CLI's parser (``python -m cqm_jax.train -h``).
+--probe-seed, --camera, --env-kw, --cross-pairs, --graph-nodes, --policy-updates,
+--policy-rounds. Everything else goes to the train CLI's parser (``python -m cqm_jax.train -h``).
 """
 
 from __future__ import annotations

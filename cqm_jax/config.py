@@ -237,7 +237,10 @@ class Config:
     # 0 (the default, SPEC step 1): the noise moves the goal wherever it lands, walls included.
     # Why: the state spiral learns and the -Viz spiral stalls with its agent reaching its
     # curriculum goals (62-100 % against 6-50 %); this rule is the one difference of the goal
-    # choice between the two that session 45's state-side copies kept.
+    # choice between the two that session 45's state-side copies kept. Measured (CPU, one seed,
+    # session 45's -Viz settings on states): at 1 the agent reached 19-94 % of its goals and
+    # crossed 0.9 at 80k (92k at 0): not what stalls the -Viz spiral
+    # (benchmarks/results/pointspiral_cpu_free_space_noise_session46).
     goal_noise_free_space: float = 0.0
     eta_eps: float = 1e-3
     beta: float = -20.0

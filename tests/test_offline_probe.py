@@ -18,16 +18,25 @@ SMALL = ["--episodes", "4", "--updates", "20", "--chunk", "10", "--eval-every", 
 
 # the image probe with its default (ego) camera in the slow run: the top-down case runs the
 # same image path (38 s a case on this CPU, session 45)
-@pytest.mark.parametrize("extra", [["--preset", "tiny"],
+@pytest.mark.parametrize("extra", [["--preset", "tiny", "--policy-updates", "20",
+                                    "--policy-rounds", "2"],
                                    pytest.param(["--preset", "tiny-viz"], marks=pytest.mark.slow),
                                    ["--preset", "tiny-viz", "--camera", "topdown",
                                     "--env-kw", "fov_deg=100"]])
 def test_probe_rows(extra, tmp_path):
     out = tmp_path / "probe.json"
     rows = offline_probe.main(SMALL + extra + ["--out", str(out)])
-    assert [r["updates"] for r in rows] == [0, 10, 20]
+    if "--policy-updates" in extra:  # the state case runs the policy phase too
+        assert [(r["updates"], r["phase"]) for r in rows] == [
+            (0, "random"), (10, "random"), (20, "random"), (30, "policy"), (40, "policy")]
+        for r in rows[3:]:
+            assert r["policy_episodes"] == 2 * 2  # a chunk between evaluations: 2 rounds of 2 envs
+            assert 0.0 <= r["policy_stay"] <= 1.0
+        assert rows[-1]["median_td_by_gap"] != rows[2]["median_td_by_gap"]
     saved = json.loads(out.read_text())
     assert saved["rows"] == json.loads(json.dumps(rows))
+    rows = rows[:3]  # the first phase's evaluations, as the other cases have
+    assert [r["updates"] for r in rows] == [0, 10, 20]
     if "topdown" in extra:
         assert "mode='topdown'" in saved["camera"]
     elif "tiny-viz" in extra:
@@ -62,17 +71,6 @@ def test_probe_rows(extra, tmp_path):
         # the same edges either way; hop cost 1 adds at least one step to every geodesic
         assert gc["hop0"]["edges"] == gc["hop1"]["edges"]
         assert gc["hop1"]["max_geodesic"] >= gc["hop0"]["max_geodesic"] + 1.0 - 1e-5
-
-
-def test_probe_policy_phase_adds_the_agents_episodes(tmp_path):
-    rows = offline_probe.main(SMALL + ["--preset", "tiny", "--policy-updates", "20",
-                                       "--policy-rounds", "2"])
-    assert [(r["updates"], r["phase"]) for r in rows] == [
-        (0, "random"), (10, "random"), (20, "random"), (30, "policy"), (40, "policy")]
-    for r in rows[3:]:
-        assert r["policy_episodes"] == 2 * 2  # a chunk between evaluations: 2 rounds of 2 envs
-        assert 0.0 <= r["policy_stay"] <= 1.0
-    assert rows[-1]["median_td_by_gap"] != rows[2]["median_td_by_gap"]
 
 
 def test_graph_check_reads_geodesics_in_the_candidates_order():

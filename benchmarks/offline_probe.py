@@ -270,6 +270,7 @@ def main(argv=None):
     cross_geo = maze_lib.free_space_geodesic(spec, cross_xy[0, :, 0], cross_xy[0, :, 1], radius)
     cross_euc = np.linalg.norm(cross_xy[0, :, 0] - cross_xy[0, :, 1], axis=-1)
     geo_bins = ((0.0, 1.4), (1.4, 3.0), (3.0, 5.0), (5.0, 8.0), (8.0, 100.0))
+    geo_bin_masks = [(cross_geo >= lo) & (cross_geo < hi) for lo, hi in geo_bins]
 
     # the graph check: landmarks at stored observations, the start at a stored first one
     gn = args.graph_nodes
@@ -330,10 +331,9 @@ def main(argv=None):
                                                     radius).items()}
         cross["rank_corr"] = rank_corr(cd, cross_geo)
         cross["median_td_by_geodesic"] = [
-            {"lo": lo, "hi": hi, "n": int(((cross_geo >= lo) & (cross_geo < hi)).sum()),
-             "td": float(np.median(cd[(cross_geo >= lo) & (cross_geo < hi)]))
-             if ((cross_geo >= lo) & (cross_geo < hi)).any() else None}
-            for lo, hi in geo_bins]
+            {"lo": lo, "hi": hi, "n": int(m.sum()),
+             "td": float(np.median(cd[m])) if m.any() else None}
+            for (lo, hi), m in zip(geo_bins, geo_bin_masks)]
         # pairs round a wall: the geodesic at least twice the straight line
         wall = np.isfinite(cross_geo) & (cross_geo > 2 * cross_euc) & (cross_geo > env.goal_radius + 1)
         cross["walled_count"] = int(wall.sum())

@@ -9,8 +9,10 @@ import types
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import envs_mjx
+from envs_mjx import maze as maze_lib
 from envs_mjx.task import XYGoalTask
 from cqm_jax import config as config_lib
 from cqm_jax.trainer import hparams_from_config, make_train
@@ -60,3 +62,21 @@ def test_buffer_visits_counts_filled_episodes_entering_each_disc():
     np.testing.assert_allclose(eval_goals.buffer_visits(obs, 3, goals, within(0.5)), [1 / 3, 1 / 3])
     np.testing.assert_allclose(eval_goals.buffer_visits(obs, 3, goals, within(0.3)), [1 / 3, 0.0])
     np.testing.assert_allclose(eval_goals.buffer_visits(obs, 0, goals, within(0.5)), [0.0, 0.0])
+
+
+def test_path_goals_follow_the_shortest_cell_path():
+    """PointNMaze's U: 2 goals a cell from the start to the final goal's cell, half a cell
+    (2 units) apart, the final goal's x-y last, its other entries kept; 0 a cell is refused."""
+    env = envs_mjx.make("PointNMaze")
+    final = np.asarray(env.final_goals[0], np.float32).copy()
+    final[2] = 0.5
+    goals, xy = eval_goals.path_goals(env.spec, final, 2)
+    n_cells = len(maze_lib.shortest_cell_path(env.spec)) - 1
+    assert goals.shape == (2 * n_cells, final.shape[0]) and xy.shape == (2 * n_cells, 2)
+    np.testing.assert_allclose(xy[-1], final[:2])
+    np.testing.assert_allclose(np.linalg.norm(np.diff(np.vstack([[0.0, 0.0], xy]), axis=0), axis=1),
+                               env.spec.scale / 2)
+    np.testing.assert_allclose(goals[:, 2], 0.5)
+    assert bool(jnp.all(env.in_free_space(jnp.asarray(xy))))  # every point off the walls
+    with pytest.raises(ValueError, match="along_path"):
+        eval_goals.path_goals(env.spec, final, 0)

@@ -124,6 +124,12 @@ class Baseline:
         trainer runs its training and evaluation episodes as one rollout so).
         init_state: batched env states to start from instead of resetting (the CQM trainer
         resets first, to pick goals from o_0, then hands the states in).
+        ``hparams["explore_after_reach"]`` (optional, traced, in [0, 1]; ours, session 47):
+        each exploring env, with that probability drawn once per episode, acts uniformly at
+        random from the step after it first reaches its task goal to the episode's end
+        (Go-Explore's "return, then explore"). Absent or 0: the agent acts throughout, as the
+        paper's agent does; the other draws are the same either way, so at 0 the rollout is
+        that of a dict without it.
         """
         env = self.env
         if init_state is not None:
@@ -160,8 +166,17 @@ class Baseline:
         test_obs = (lambda s: s.state_obs) if image else (lambda s: s.obs)
         test_goal = (lambda s: s.goal_state) if image else (lambda s: s.goal)
 
+        after = hparams.get("explore_after_reach")
+        if after is None:
+            explore_after = jnp.zeros((n,), bool)
+        else:  # a draw of its own, so the rollout's other keys do not move
+            explore_after = (jax.random.uniform(jax.random.fold_in(key, 7), (n,))
+                             < jnp.asarray(after, jnp.float32))
+            explore_after = explore_after & jnp.broadcast_to(jnp.asarray(explore, bool), (n,))
+        hit0 = jnp.zeros((n,), bool)  # the task goal reached at some earlier step
+
         def _step(carry, xs):
-            state, g_carry = carry
+            (state, hit), g_carry = carry
             t, step_key = xs
             k_act, k_rand = jax.random.split(step_key)
             g_carry, goal = goal_fn(g_carry, test_obs(state), state.goal, t)
@@ -174,16 +189,16 @@ class Baseline:
             else:
                 action = self.agent.act(agent_state, state.obs, goal, k_act, hparams, explore)
             rand = jax.random.uniform(k_rand, action.shape, minval=low, maxval=high)
-            action = jnp.where(random_actions, rand, action)
+            action = jnp.where(random_actions | (explore_after & hit)[:, None], rand, action)
             next_state = jax.vmap(env.step)(state, action)
             reached = env.goal_reached(test_obs(next_state), test_goal(next_state))
             out = (state.obs, action, goal_record, reached, test_obs(state) if image else None)
-            return (next_state, g_carry), out
+            return ((next_state, hit | reached), g_carry), out
 
         h = env.horizon
         xs = (jnp.arange(h, dtype=jnp.int32), jax.random.split(key_steps, h))
-        (last, goal_carry), (obs, actions, goals, reached, states) = jax.lax.scan(
-            _step, (env_state, goal_carry), xs)
+        ((last, _), goal_carry), (obs, actions, goals, reached, states) = jax.lax.scan(
+            _step, ((env_state, hit0), goal_carry), xs)
         obs = jnp.concatenate([obs, last.obs[None]], axis=0)
         time_major_to_env = lambda x: None if x is None else jnp.swapaxes(x, 0, 1)
         if image:

@@ -28,7 +28,7 @@ TRACED = ("actor_lr", "critic_lr", "vq_lr", "tau", "expl_noise", "random_eps", "
           "recent_counts", "waypoint_radius", "curriculum", "use_graph", "planning",
           "goal_convergence", "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal",
           "agent_reach_terminal", "alpha_per_goal", "graph_hop_cost", "graph_random_goals",
-          "goal_noise_free_space")
+          "goal_noise_free_space", "explore_after_reach")
 
 # The paper's ablation switches (Fig. 9): traced floats, 1 = on (the full method), 0 = ablated.
 # YAML/CLI also read true/false/yes/no/on/off for them; any other value than 0 or 1 is refused.
@@ -242,6 +242,17 @@ class Config:
     # crossed 0.9 at 80k (92k at 0): not what stalls the -Viz spiral
     # (benchmarks/results/pointspiral_cpu_free_space_noise_session46).
     goal_noise_free_space: float = 0.0
+    # Ours (session 47; 0, the default, is the paper's agent): the share of training episodes
+    # (drawn per episode and env) that act uniformly at random from the step after they first
+    # reach their goal (curriculum or final) to the episode's end, instead of staying there
+    # (Go-Explore's "return, then explore"). Evaluation episodes never do. Why: on the -Viz
+    # spiral (H100, session 47) the policy reached every goal along the maze up to its training
+    # episodes' frontier (geodesic 20.1 of 28.6 from the start) and none 1.7 beyond it, with or
+    # without plans, while its episodes spent the rest of their 250 steps at the curriculum
+    # goal they had reached: an image goal off the visited region is one the policy cannot
+    # read, so new ground comes only from what the episodes do after reaching
+    # (benchmarks/results/pointspiralmaze_viz_h100_session47_seed3_hop1_topk5).
+    explore_after_reach: float = 0.0
     eta_eps: float = 1e-3
     beta: float = -20.0
     kappa: float = 1.0
@@ -583,7 +594,8 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     for f in ("tau", "her_ratio", "graph_her_ratio", "graph_random_goals", "random_eps", "reachable_only",
               "early_resample", "vq_data_init", "start_landmark", "recent_counts",
               "norm_from_rollouts", "stored_landmarks", "graph_reach_terminal",
-              "agent_reach_terminal", "alpha_per_goal", "goal_noise_free_space"):
+              "agent_reach_terminal", "alpha_per_goal", "goal_noise_free_space",
+              "explore_after_reach"):
         need(0 <= getattr(cfg, f) <= 1, f, "must lie in [0, 1]")
     need(cfg.goal_noise_free_space == 0 or not (is_image_env(cfg.env) or cfg.env.startswith("Ant")),
          "goal_noise_free_space", "is for the state point mazes (image envs always keep a "

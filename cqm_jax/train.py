@@ -70,6 +70,7 @@ FIELD_HELP = {
     "her_ratio": "HER relabel ratio, agent critic", "graph_her_ratio": "HER ratio, graph critic",
     "graph_random_goals": "share of the graph critic's goals drawn from any episode of the buffer (HER 'random'; ours, 0 = off)",
     "goal_noise_free_space": "1: a noisy curriculum goal in a wall keeps its landmark, as image envs do (state point mazes; ours, 0 = SPEC)",
+    "explore_after_reach": "share of training episodes acting at random after they first reach their goal (ours, Go-Explore style; 0 = the paper's agent)",
     "num_codes": "VQ-VAE codebook size k", "code_dim": "VQ-VAE code dimension",
     "vq_hidden": "VQ-VAE MLP hidden sizes", "vq_buffer_size": "VQ buffer (recent) in transitions",
     "vq_batch_size": "VQ-VAE minibatch", "vq_updates_per_step": "VQ-VAE steps per env step",

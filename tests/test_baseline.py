@@ -312,3 +312,36 @@ def test_graph_random_goals_change_the_graph_critics_batch_only():
     chex.assert_trees_all_equal(plain.actor_params, on.actor_params)
     assert not np.allclose(np.asarray(jax.tree.leaves(plain.graph_params)[0]),
                            np.asarray(jax.tree.leaves(on.graph_params)[0]))
+
+
+def test_explore_after_reach_acts_at_random_after_the_first_reach_only():
+    """Goals at the start (reached at once): with explore_after_reach 1 each exploring env acts
+    as the policy up to and including the step of its first reach, then takes the uniform
+    random actions a random-action rollout with the same keys takes; evaluation envs
+    (explore False) and the share 0 act as without the option, bit for bit."""
+    bl = toy_baseline()
+    state = jax.jit(bl.init)(jax.random.PRNGKey(0))
+    hp = default_baseline_hparams("td3")
+    init = jax.vmap(bl.env.reset)(jax.random.split(jax.random.PRNGKey(2), 2 * E))
+    init = init.replace(goal=init.obs)  # every env starts on its goal
+    explore = jnp.asarray([True, False] * E)
+    roll = jax.jit(lambda h, r: bl.rollout(state.agent, jax.random.PRNGKey(1), h,
+                                           random_actions=r, explore=explore, init_state=init))
+    plain = roll(hp, jnp.bool_(False))
+    off = roll({**hp, "explore_after_reach": jnp.float32(0.0)}, jnp.bool_(False))
+    on = roll({**hp, "explore_after_reach": jnp.float32(1.0)}, jnp.bool_(False))
+    uniform = roll(hp, jnp.bool_(True))
+    np.testing.assert_array_equal(np.asarray(off.actions), np.asarray(plain.actions))
+    a_on, a_plain = np.asarray(on.actions), np.asarray(plain.actions)
+    a_rand, hit = np.asarray(uniform.actions), np.asarray(on.reached)
+    switched = 0
+    for i in range(2 * E):
+        first = int(np.argmax(hit[i])) if hit[i].any() else ToyPointEnv.horizon
+        if not bool(explore[i]):
+            np.testing.assert_array_equal(a_on[i], a_plain[i])
+            continue
+        np.testing.assert_array_equal(a_on[i, :first + 1], a_plain[i, :first + 1])
+        np.testing.assert_array_equal(a_on[i, first + 1:], a_rand[i, first + 1:])
+        switched += ToyPointEnv.horizon - 1 - first
+    assert switched >= E  # the exploring envs did reach early, so the test saw random steps
+    assert np.abs(a_on - a_plain).max() > 0.1

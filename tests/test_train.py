@@ -890,6 +890,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(graph_random_goals=1.2), "graph_random_goals", "1.2"),
     (dict(agent_reach_terminal=-0.5), "agent_reach_terminal", "-0.5"),
     (dict(alpha_per_goal=1.5), "alpha_per_goal", "1.5"),
+    (dict(explore_after_reach=1.5), "explore_after_reach", "1.5"),
     (dict(recent_counts=-0.5), "recent_counts", "-0.5"),
     (dict(matmul_precision="fp8"), "matmul_precision", "fp8"),
     (dict(activation_dtype="float16"), "activation_dtype", "float16"),

@@ -140,7 +140,8 @@ def main(argv=None):
             outs[mode] = jax.device_get(f(state.members, h, jax.random.key(args.seed)))
     steps = int(state.env_steps)
     buf = state.members.buffer
-    seen = buf.obs if buf.states is None else buf.states  # image envs: the states shown
+    seen = getattr(buf, "states", None)  # image envs: the states their images show
+    seen = buf.obs if seen is None else seen
     visits = np.stack([buffer_visits(np.asarray(seen[i]), int(buf.size[i]), goal_rows,
                                      env.goal_reached) for i in range(len(labels))])
     geo = np.asarray(maze_lib.free_space_geodesic(env.spec, np.zeros_like(xy), xy))

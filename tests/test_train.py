@@ -149,6 +149,27 @@ def test_tiny_run_end_to_end(run_a, env):
     assert os.path.isdir(os.path.join(run_dir, "checkpoints", str(sizes["n_chunks"]), "state"))
 
 
+def test_eval_goals_reads_the_run_along_the_maze(run_a, env):
+    """benchmarks/eval_goals.py on the reference run's checkpoint: goals along the maze's
+    shortest cell path (one a cell), plans on and off, every member; the last goal is the
+    final goal, the shares lie in [0, 1] and success <= success_any."""
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "benchmarks"))
+    import eval_goals
+
+    rows = eval_goals.main([run_a[0], "--episodes", "2", "--along-path", "1", "--planning", "both"])
+    n_goals = len(envs_mjx.maze.shortest_cell_path(env.spec)) - 1
+    assert len(rows) == 2 * len(LABELS) * n_goals
+    assert {(r["planning"], r["member"]) for r in rows} == {(p, m) for p in ("on", "off")
+                                                            for m in LABELS}
+    last = [r for r in rows if r["goal"] == n_goals - 1]
+    np.testing.assert_allclose([r["goal_xy"] for r in last],
+                               np.broadcast_to(np.asarray(env.final_goals[0][:2]), (len(last), 2)))
+    for r in rows:
+        assert 0.0 <= r["success"] <= r["success_any"] <= 1.0
+        assert 0.0 <= r["buffer_visits"] <= 1.0 and r["geodesic_from_origin"] > 0.0
+
+
 # ---- 2. seeds ----------------------------------------------------------------------------------
 def test_vmapped_seeds_differ(run_a, restore, trainer):
     run_dir, _ = run_a

@@ -122,7 +122,8 @@ def episode_excursions(xy_of, obs, size, slots, valid):
     return jnp.nanmedian(jnp.where(valid & (slots < jnp.maximum(size, 1)), far, jnp.nan))
 
 
-def geodesic_check(pair_d, pair_xy, spec, goal_radius: float, radius: float) -> dict:
+def geodesic_check(pair_d, pair_xy, spec, goal_radius: float, radius: float,
+                   geo=None) -> dict:
     """The critic's TemporalDist on buffer pairs against the pairs' free-space maze geodesic
     (``maze.free_space_geodesic`` with collision ``radius``). ``pair_d`` (K, P) readings and
     ``pair_xy`` (K, P, 2, 2) the x-y of each pair's ends, per gap k. Over the pairs whose
@@ -130,13 +131,17 @@ def geodesic_check(pair_d, pair_xy, spec, goal_radius: float, radius: float) -> 
     ``geodesic - goal_radius`` steps, and a goal reached on step n reads n - 1): per k the
     median geodesic, the median of ``(d + 1) / (geodesic - goal_radius)`` (at least 1 for a
     point critic that does not overrate its policy; for the ant, steps per unit of geodesic)
-    and the share with ``d + 1 < geodesic - goal_radius``, and how many pairs counted."""
+    and the share with ``d + 1 < geodesic - goal_radius``, and how many pairs counted.
+    ``geo`` (K, P): the pairs' geodesics where the caller has them already (fixed pairs read
+    at every evaluation), else computed here from ``pair_xy``."""
     from envs_mjx import maze as maze_lib
 
     d = np.asarray(pair_d, np.float64)
-    xy = np.asarray(pair_xy, np.float64)
-    geo = maze_lib.free_space_geodesic(spec, xy[..., 0, :].reshape(-1, 2),
-                                       xy[..., 1, :].reshape(-1, 2), radius).reshape(d.shape)
+    if geo is None:
+        xy = np.asarray(pair_xy, np.float64)
+        geo = maze_lib.free_space_geodesic(spec, xy[..., 0, :].reshape(-1, 2),
+                                           xy[..., 1, :].reshape(-1, 2), radius)
+    geo = np.asarray(geo, np.float64).reshape(d.shape)
     far = np.isfinite(geo) & (geo > goal_radius + 1.0)
     out = {"geodesic": [], "ratio": [], "below": [], "count": []}
     for dk, gk, fk in zip(d, geo, far):

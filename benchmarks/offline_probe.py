@@ -268,6 +268,10 @@ def main(argv=None):
     spec = env.spec
     radius = point_lib.AGENT_RADIUS
     cross_geo = maze_lib.free_space_geodesic(spec, cross_xy[0, :, 0], cross_xy[0, :, 1], radius)
+    # the within-episode pairs' geodesics, once: the pairs are fixed for the run
+    pair_geo = maze_lib.free_space_geodesic(spec, pair_xy[..., 0, :].reshape(-1, 2),
+                                            pair_xy[..., 1, :].reshape(-1, 2),
+                                            radius).reshape(pair_xy.shape[:2])
     cross_euc = np.linalg.norm(cross_xy[0, :, 0] - cross_xy[0, :, 1], axis=-1)
     geo_bins = ((0.0, 1.4), (1.4, 3.0), (3.0, 5.0), (5.0, 8.0), (8.0, 100.0))
     geo_bin_masks = [(cross_geo >= lo) & (cross_geo < hi) for lo, hi in geo_bins]
@@ -326,9 +330,9 @@ def main(argv=None):
         return agent.temporal_distance(agent_state, c_i, c_j)
 
     def maze_check(d, cd):
-        within = geodesic_check(d, pair_xy, spec, env.goal_radius, radius)
+        within = geodesic_check(d, pair_xy, spec, env.goal_radius, radius, geo=pair_geo)
         cross = {k: v[0] for k, v in geodesic_check(cd[None], cross_xy, spec, env.goal_radius,
-                                                    radius).items()}
+                                                    radius, geo=cross_geo[None]).items()}
         cross["rank_corr"] = rank_corr(cd, cross_geo)
         cross["median_td_by_geodesic"] = [
             {"lo": lo, "hi": hi, "n": int(m.sum()),

@@ -481,12 +481,35 @@ def load_yaml(path: str) -> dict:
     return data
 
 
-def load_preset(name: str) -> Config:
-    """A preset from ``configs/<name>.yaml`` (or a path to a YAML file)."""
+def load_preset(name: str, _chain: tuple[str, ...] = ()) -> Config:
+    """A preset from ``configs/<name>.yaml`` (or a path to a YAML file).
+
+    A file may start from another preset: ``base: NAME`` (a preset name or a YAML path, itself
+    loaded this way) gives every key the file does not set, so a variant of a preset names
+    only what it changes (``configs/PointSpiralMaze-Viz-explore.yaml``)."""
     path = name if name.endswith((".yaml", ".yml")) else os.path.join(CONFIG_DIR, f"{name}.yaml")
     if not os.path.exists(path):
         raise ValueError(f"preset: unknown preset {name!r}; known presets: {preset_names()}")
-    return from_dict(load_yaml(path))
+    data = load_yaml(path)
+    if "base" not in data:
+        return from_dict(data)
+    base = data.pop("base")
+    if not isinstance(base, str) or not base:
+        raise ValueError(f"base: expected a preset name or a YAML path in {path}, got {base!r}")
+    key = os.path.realpath(path)
+    if key in _chain:
+        raise ValueError(f"base: {base!r} in {path} loops back to a file that is already "
+                         f"being loaded ({' -> '.join(_chain + (key,))})")
+    if base.endswith((".yaml", ".yml")):
+        # a path, relative to the file that names it
+        base = os.path.join(os.path.dirname(path), base)
+        found = os.path.exists(base)
+    else:
+        found = os.path.exists(os.path.join(CONFIG_DIR, f"{base}.yaml"))
+    if not found:
+        raise ValueError(f"base: unknown preset or missing file {base!r} in {path}; "
+                         f"known presets: {preset_names()}")
+    return from_dict(data, load_preset(base, _chain + (key,)))
 
 
 def derived(cfg: Config, horizon: int) -> dict:

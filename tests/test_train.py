@@ -1025,6 +1025,32 @@ def test_unknown_or_unreadable_config_values(tmp_path):
         config_lib.load_preset("no_such_preset")
 
 
+def test_a_preset_file_may_start_from_another(tmp_path):
+    """``base:`` gives every key the file does not set; the shipped variant differs from its
+    base in the keys it names only; bad bases are refused naming the field."""
+    spiral = config_lib.load_preset("PointSpiralMaze-Viz")
+    variant = config_lib.load_preset("PointSpiralMaze-Viz-explore")
+    named = set(config_lib.load_yaml(os.path.join(config_lib.CONFIG_DIR,
+                                                  "PointSpiralMaze-Viz-explore.yaml"))) - {"base"}
+    differ = {f for f in config_lib.FIELDS if getattr(spiral, f) != getattr(variant, f)}
+    assert differ == named and variant.explore_after_reach == 1.0 and variant.top_k == 5
+    assert variant.env == "PointSpiralMaze-Viz" and variant.num_codes == spiral.num_codes
+    (tmp_path / "a.yaml").write_text("base: tiny\nseeds: 3\n")
+    (tmp_path / "b.yaml").write_text("base: a.yaml\ncritic_lr: 0.5\n")  # relative to b.yaml
+    assert config_lib.load_preset(str(tmp_path / "b.yaml")) == \
+        config_lib.load_preset("tiny").replace(seeds=3, critic_lr=0.5)
+    for text, match in (("base: no_such_preset\n", "base: unknown preset.*no_such_preset"),
+                        ("base: missing.yaml\n", "base: .*missing.yaml"),
+                        ("base: 3\n", "base: .*got 3"),
+                        ("base: loop.yaml\n", "base: .*loops back")):
+        (tmp_path / "loop.yaml").write_text(text)
+        with pytest.raises(ValueError, match=match):
+            config_lib.load_preset(str(tmp_path / "loop.yaml"))
+    (tmp_path / "c.yaml").write_text("base: tiny\nbatchsize: 4\n")
+    with pytest.raises(ValueError, match="batchsize"):
+        config_lib.load_preset(str(tmp_path / "c.yaml"))
+
+
 def test_bad_sweeps_refused():
     with pytest.raises(ValueError, match="'num_envs' is not a traced"):
         train.parse_sweeps(["num_envs=2,4"])

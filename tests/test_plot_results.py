@@ -91,3 +91,36 @@ def test_figures_are_palette_pngs_close_to_the_rgb_drawing(tmp_path):
     with Image.open(rgba) as r2:
         assert r2.mode == "P"
     assert shrink_pngs.shrink(str(rgba)) == (after, after)  # palette already: left alone
+
+
+def test_compare_pools_runs_into_arms_and_reads_success_at_a_budget(tmp_path):
+    """``--compare``: members of several runs pooled per arm; the success at a budget is each
+    seed's last evaluation of an agent trained on <= the budget (iteration-start rows credit
+    the previous row's steps); bad arm specs are refused naming the spec."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    _run(a)  # 4 members: full/seed0 reaches 1.0 from the row of 3000 (trained on 2000)
+    _run(b)
+    members = plot_results.arm_members([str(a), str(b)])
+    assert len(members) == 8 and members[0]["name"] == "a/full/seed0"
+    assert list(members[0]["trained_on"]) == [0, 1000, 2000, 3000, 4000, 5000]
+    m = members[1]  # full/seed1: 0.5 until the row of 5000 (trained on 4000), then 1.0
+    assert plot_results.at_budget(m, "success", 3999) == 0.5
+    assert plot_results.at_budget(m, "success", 4000) == 1.0
+    assert plot_results.at_budget(m, "success", -1) is None
+    t = plot_results.arm_table(members[:2], budget=2500)
+    assert t["seeds"] == 2 and t["env_steps_to_0.9"] == [2000, 4000]
+    assert t["success_at_budget"] == [1.0, 0.5] and t["success_at_budget_mean"] == 0.75
+    assert plot_results.parse_arms(["x=r1,r2", "y=r3"]) == [("x", ["r1", "r2"]), ("y", ["r3"])]
+    for bad in (["r1"], ["=r1"], ["x="], ["x=r1", "x=r2"]):
+        with pytest.raises(ValueError, match="--compare"):
+            plot_results.parse_arms(bad)
+    out = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "plot_results.py"),
+                          "--compare", f"one={a}", "--compare", f"two={a},{b}", "--budget", "2500",
+                          "--out", str(tmp_path / "c.png")], capture_output=True, text=True,
+                         check=True)
+    assert "| one | 4 |" in out.stdout and "| two | 8 |" in out.stdout
+    assert (tmp_path / "c.png").stat().st_size > 0
+    bad = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "plot_results.py"),
+                          "--compare", "nolabel"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "LABEL=RUN" in bad.stderr

@@ -272,6 +272,8 @@ def main():
         except ValueError as e:
             ap.error(str(e))
         return
+    if args.budget is not None:
+        ap.error("--budget goes with --compare")
     if not args.runs:
         ap.error("give run directories, or --compare LABEL=RUN[,RUN...]")
     draw(args.runs, "groups" if args.by_group else "members", args.out)

@@ -58,7 +58,10 @@ python3 -m cqm_jax.train --preset "$preset" --seeds "$seeds" --run-dir "$run" \
 # GPU), so a call cut during it still returns them
 # image presets: the trainer's curriculum_goals.png (paper Fig. 6, right) takes curves.png's
 # place (curves_redrawn.png draws the same curves from metrics.jsonl), so OUT stays at 8 files
-case "$preset" in
+# (by the run's env, not the preset's name: a variant such as PointSpiralMaze-Viz-explore)
+env=$(python3 -c "import json, sys; print(json.load(open(sys.argv[1]))['config']['env'])" \
+      "$run/config.json" 2>/dev/null || echo "$preset")
+case "$env" in
   *-Viz) figs=curriculum_goals.png ;;
   *) figs=curves.png ;;
 esac
@@ -72,7 +75,7 @@ for f in diag.json diag.png; do
 done
 # the n-way mazes: success goal by goal (the trainer's evaluation mixes the goals), printed
 # into log.txt only (OUT holds 8 files already); about a minute more on a GPU
-case "$preset" in
+case "$env" in
   *3Way*|*2Way*) python3 benchmarks/eval_goals.py "$run" --episodes 32 2>&1 \
                    | grep --line-buffered -v "import warp\|import mujoco_warp" || true ;;
 esac

@@ -122,6 +122,17 @@ def episode_excursions(xy_of, obs, size, slots, valid):
     return jnp.nanmedian(jnp.where(valid & (slots < jnp.maximum(size, 1)), far, jnp.nan))
 
 
+def pair_geodesics(pair_xy, spec, radius: float) -> np.ndarray:
+    """The free-space maze geodesic between the two ends of each pair: ``pair_xy`` (..., 2, 2)
+    -> (...)."""
+    from envs_mjx import maze as maze_lib
+
+    xy = np.asarray(pair_xy, np.float64)
+    return np.asarray(maze_lib.free_space_geodesic(
+        spec, xy[..., 0, :].reshape(-1, 2), xy[..., 1, :].reshape(-1, 2), radius)
+    ).reshape(xy.shape[:-2])
+
+
 def geodesic_check(pair_d, pair_xy, spec, goal_radius: float, radius: float,
                    geo=None) -> dict:
     """The critic's TemporalDist on buffer pairs against the pairs' free-space maze geodesic
@@ -134,13 +145,8 @@ def geodesic_check(pair_d, pair_xy, spec, goal_radius: float, radius: float,
     and the share with ``d + 1 < geodesic - goal_radius``, and how many pairs counted.
     ``geo`` (K, P): the pairs' geodesics where the caller has them already (fixed pairs read
     at every evaluation), else computed here from ``pair_xy``."""
-    from envs_mjx import maze as maze_lib
-
     d = np.asarray(pair_d, np.float64)
-    if geo is None:
-        xy = np.asarray(pair_xy, np.float64)
-        geo = maze_lib.free_space_geodesic(spec, xy[..., 0, :].reshape(-1, 2),
-                                           xy[..., 1, :].reshape(-1, 2), radius)
+    geo = pair_geodesics(pair_xy, spec, radius) if geo is None else geo
     geo = np.asarray(geo, np.float64).reshape(d.shape)
     far = np.isfinite(geo) & (geo > goal_radius + 1.0)
     out = {"geodesic": [], "ratio": [], "below": [], "count": []}

@@ -79,7 +79,7 @@ from cqm_jax import graph as graph_lib  # noqa: E402
 from cqm_jax.trainer import hparams_from_config, make_train  # noqa: E402
 from envs_mjx import maze as maze_lib  # noqa: E402
 from envs_mjx import point as point_lib  # noqa: E402
-from inspect_run import geodesic_check, rank_corr  # noqa: E402
+from inspect_run import geodesic_check, pair_geodesics, rank_corr  # noqa: E402
 
 GAPS = (1, 2, 4, 8, 16, 32, 64, 128)  # those up to the horizon
 ENV_KW = ("fov_deg", "tilt_deg", "camera_height")
@@ -269,9 +269,7 @@ def main(argv=None):
     radius = point_lib.AGENT_RADIUS
     cross_geo = maze_lib.free_space_geodesic(spec, cross_xy[0, :, 0], cross_xy[0, :, 1], radius)
     # the within-episode pairs' geodesics, once: the pairs are fixed for the run
-    pair_geo = maze_lib.free_space_geodesic(spec, pair_xy[..., 0, :].reshape(-1, 2),
-                                            pair_xy[..., 1, :].reshape(-1, 2),
-                                            radius).reshape(pair_xy.shape[:2])
+    pair_geo = pair_geodesics(pair_xy, spec, radius)
     cross_euc = np.linalg.norm(cross_xy[0, :, 0] - cross_xy[0, :, 1], axis=-1)
     geo_bins = ((0.0, 1.4), (1.4, 3.0), (3.0, 5.0), (5.0, 8.0), (8.0, 100.0))
     geo_bin_masks = [(cross_geo >= lo) & (cross_geo < hi) for lo, hi in geo_bins]

@@ -487,7 +487,7 @@ def load_preset(name: str, _chain: tuple[str, ...] = ()) -> Config:
     A file may start from another preset: ``base: NAME`` (a preset name or a YAML path, itself
     loaded this way) gives every key the file does not set, so a variant of a preset names
     only what it changes (``configs/PointSpiralMaze-Viz-explore.yaml``)."""
-    path = name if name.endswith((".yaml", ".yml")) else os.path.join(CONFIG_DIR, f"{name}.yaml")
+    path = _preset_path(name)
     if not os.path.exists(path):
         raise ValueError(f"preset: unknown preset {name!r}; known presets: {preset_names()}")
     data = load_yaml(path)
@@ -500,16 +500,18 @@ def load_preset(name: str, _chain: tuple[str, ...] = ()) -> Config:
     if key in _chain:
         raise ValueError(f"base: {base!r} in {path} loops back to a file that is already "
                          f"being loaded ({' -> '.join(_chain + (key,))})")
-    if base.endswith((".yaml", ".yml")):
-        # a path, relative to the file that names it
-        base = os.path.join(os.path.dirname(path), base)
-        found = os.path.exists(base)
-    else:
-        found = os.path.exists(os.path.join(CONFIG_DIR, f"{base}.yaml"))
-    if not found:
+    base_path = _preset_path(base, os.path.dirname(path))  # a path: relative to this file
+    if not os.path.exists(base_path):
         raise ValueError(f"base: unknown preset or missing file {base!r} in {path}; "
                          f"known presets: {preset_names()}")
-    return from_dict(data, load_preset(base, _chain + (key,)))
+    return from_dict(data, load_preset(base_path, _chain + (key,)))
+
+
+def _preset_path(name: str, relative_to: str = "") -> str:
+    """A YAML path as given (joined to ``relative_to``), else ``configs/<name>.yaml``."""
+    if name.endswith((".yaml", ".yml")):
+        return os.path.join(relative_to, name)
+    return os.path.join(CONFIG_DIR, f"{name}.yaml")
 
 
 def derived(cfg: Config, horizon: int) -> dict:

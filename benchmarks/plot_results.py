@@ -165,9 +165,10 @@ def parse_arms(specs: list[str]) -> list[tuple[str, list[str]]]:
 
 
 def arm_members(dirs: list[str]) -> list[dict]:
-    """Every member of the runs, each ``{name, trained_on, final_distance, success,
+    """Every member of the runs, each ``{name, trained_on, run_steps, final_distance, success,
     success_any, to_09, held_09}``: ``trained_on[i]`` the env steps the agent of row ``i`` was
-    trained on (an ``iteration_start`` evaluation measures the previous row's count)."""
+    trained on (an ``iteration_start`` evaluation measures the previous row's count);
+    ``run_steps`` the env steps its run ended at."""
     out = []
     for run_dir in dirs:
         cfg, rows = load_run(run_dir)
@@ -178,6 +179,7 @@ def arm_members(dirs: list[str]) -> list[dict]:
         for i, lab in enumerate(cfg["members"]):
             out.append(dict(
                 name=f"{os.path.basename(run_dir.rstrip('/'))}/{lab}", trained_on=trained,
+                run_steps=steps[-1],
                 **{k: np.array([r[k][i] for r in rows], dtype=float)
                    for k in ("final_distance", "success", "success_any")},
                 to_09=to_09["env_steps_to_success_0.9"][i],
@@ -194,7 +196,9 @@ def at_budget(member: dict, key: str, budget: int) -> float | None:
 
 def arm_table(members: list[dict], budget: int | None) -> dict:
     """An arm's seeds, their env steps to 0.9 (first, held), and with a budget each seed's
-    success / success_any at it and their means (None where a seed has no evaluation by then)."""
+    success / success_any at it and their means (None where a seed has no evaluation by then),
+    and ``ended_before_budget``: ``{seed: env steps}`` for the seeds whose run stopped short of
+    the budget (their value at the budget is that of their last row)."""
     t = {"seeds": len(members), "env_steps_to_0.9": [m["to_09"] for m in members],
          "env_steps_to_held_0.9": [m["held_09"] for m in members]}
     if budget is not None:
@@ -203,13 +207,15 @@ def arm_table(members: list[dict], budget: int | None) -> dict:
             t[f"{key}_at_budget"] = vals
             t[f"{key}_at_budget_mean"] = (None if any(v is None for v in vals)
                                           else float(np.mean(vals)))
+        t["ended_before_budget"] = {m["name"]: int(m["run_steps"]) for m in members
+                                    if m["run_steps"] < budget}
     return t
 
 
 def compare(arms: list[tuple[str, list[str]]], budget: int | None = None, out: str | None = None):
     keys = [("final_distance", "agent to final goal, episode end"), ("success_any", "success (any step)")]
     fig, axes = plt.subplots(1, len(keys), figsize=(5.2 * len(keys), 3.6), squeeze=False)
-    tables = {}
+    tables, short = {}, {}
     print("| arm | seeds | env steps to 0.9 per seed | held | success at budget (end / any), "
           "per seed | mean |\n|---|---:|---|---|---|---|")
     for label, dirs in arms:
@@ -238,10 +244,14 @@ def compare(arms: list[tuple[str, list[str]]], budget: int | None = None, out: s
                 f"{fmt(t['success_at_budget_mean'])} / {fmt(t['success_any_at_budget_mean'])}")
         print(f"| {label} | {t['seeds']} | {', '.join(map(str, t['env_steps_to_0.9']))} "
               f"| {', '.join(map(str, t['env_steps_to_held_0.9']))} | {per} | {mean} |")
+        short.update(t.get("ended_before_budget", {}))
     if budget is not None:
         for ax in axes[0]:
             ax.axvline(budget, color="0.5", ls=":", lw=1)
         print(f"budget: agents trained on <= {budget} env steps (the last evaluation of each seed by then)")
+        if short:
+            print("runs that ended before the budget (their last row stands in): "
+                  + ", ".join(f"{k} at {v}" for k, v in short.items()))
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
     out = out or os.path.join(arms[0][1][0], "compare.png")

@@ -27,16 +27,27 @@
 # into OUT/xla_cache_<card>.tar in curves_redrawn.png's place (OUT stays at 8 files;
 # plot_results.py redraws the curves from metrics.jsonl anywhere). A -Viz compile is 126-137 s
 # of a 420-s limit (H200 s41, H100 s38).
+# Continuing a run past one call's limit: RESUME=1 keeps /tmp/cqm_run_PRESET and resumes it
+# (`train --resume`; the extra flags may then only be --env-steps N, more than it was given),
+# which works on a machine still warm from the call before: its /tmp survives (session 49).
+#   RESUME=1 bash benchmarks/reproduce.sh PointSpiralMaze-Viz-explore 1 420 "$OUT" --env-steps 200000
 set -euo pipefail
 preset=${1:?preset}; seeds=${2:-4}; limit=${3:-500}; out=${4:-results_$preset}; shift $(( $# < 4 ? $# : 4 ))
 here=$(cd "$(dirname "$0")/.." && pwd)
 run=/tmp/cqm_run_$preset
-rm -rf "$run"; mkdir -p "$out"
+if [ -n "${RESUME:-}" ]; then
+  if [ ! -f "$run/config.json" ]; then
+    echo "RESUME: $run holds no run (a fresh machine? its /tmp is gone)" >&2; exit 2
+  fi
+else
+  rm -rf "$run"
+fi
+mkdir -p "$out"
 # everything this script prints also goes to OUT/log.txt as it happens (a call cut by its
 # limit still returns it), headed by the card and the commit, so no caller adds files to OUT
 exec > >(tee -a "$out/log.txt") 2>&1
 cd "$here"
-echo "reproduce.sh $preset seeds=$seeds limit=$limit extra: $* | $(date -u +%FT%TZ)"
+echo "reproduce.sh $preset seeds=$seeds limit=$limit${RESUME:+ RESUME} extra: $* | $(date -u +%FT%TZ)"
 gpu=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 || true)
 echo "card: $gpu" \
   "| jax $(python3 -c 'import jax; print(jax.__version__, jax.devices()[0].device_kind)' 2>/dev/null | tail -1)" \
@@ -52,8 +63,13 @@ if [ -n "${CACHE_IN:-}" ]; then
     "($(du -sh "$CQM_COMPILE_CACHE" | cut -f1)) from $CACHE_IN"
 fi
 rc=0
-python3 -m cqm_jax.train --preset "$preset" --seeds "$seeds" --run-dir "$run" \
-  --time-limit "$limit" --no-progress "$@" 2>&1 | grep --line-buffered -v "import warp\|import mujoco_warp" || rc=$?
+if [ -n "${RESUME:-}" ]; then  # the run's config.json fixes preset and seeds
+  set -- --resume "$run" "$@"
+else
+  set -- --preset "$preset" --seeds "$seeds" --run-dir "$run" "$@"
+fi
+python3 -m cqm_jax.train "$@" --time-limit "$limit" --no-progress 2>&1 \
+  | grep --line-buffered -v "import warp\|import mujoco_warp" || rc=$?
 # the learning results reach OUT before the inspection (which compiles for about a minute on a
 # GPU), so a call cut during it still returns them
 # image presets: the trainer's curriculum_goals.png (paper Fig. 6, right) takes curves.png's

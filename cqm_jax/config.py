@@ -216,6 +216,14 @@ class Config:
     vq_lr: float = 1e-3
     # --- graph and curriculum
     max_nodes: int = 300
+    # Alg. 2's stop (ours, session 49): farthest-point sampling ends early when the farthest
+    # remaining candidate lies within this TemporalDist of a selected node. 0 (the default):
+    # only candidates read at distance 0 are dropped, i.e. duplicates while the graph critic is
+    # right; but TemporalDist is clamped at 0 wherever the critic's Q >= 0, and on
+    # PointSpiralMaze-Viz 21-95 % of the rebuilds of every GPU run kept < 40 of ~125 landmarks
+    # that way (benchmarks/results/graph_node_collapse_session49.md). Negative:
+    # no early stop, every candidate up to max_nodes (Alg. 2 as written selects N). Static.
+    landmark_min_separation: float = 0.0
     max_waypoints: int = 32
     # SPEC step 3: the agent moves on to the next waypoint when its x-y is within this of the
     # waypoint's, whatever the env's success radius (1.0 for the ant mazes). Traced.
@@ -633,6 +641,8 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(math.isfinite(cfg.graph_hop_cost) and cfg.graph_hop_cost >= 0, "graph_hop_cost",
          "must be finite and >= 0 (1: a graph route costs its step count)")
     need(cfg.waypoint_radius > 0, "waypoint_radius", "must be positive")
+    need(math.isfinite(cfg.landmark_min_separation), "landmark_min_separation",
+         "must be finite (negative: keep every candidate up to max_nodes)")
     need(cfg.max_nodes <= 300 or cfg.landmarks == "replay", "max_nodes",
          "is capped at 300 (paper), raise it only with landmarks=replay")
     need(cfg.top_k <= cfg.max_nodes, "top_k", f"must not exceed max_nodes={cfg.max_nodes}")

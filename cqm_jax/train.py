@@ -84,6 +84,7 @@ FIELD_HELP = {
     "image_shift": "image envs: DrQ random shift, pixels of edge padding before a random crop of every image an agent update reads (0: off); ours",
     "conv_dtype": "image envs: every convolution's computation dtype (critic encoders, conv VQ-VAE): float32, or bfloat16 (params, Adam, Dense layers, codebook, losses stay float32); ours",
     "max_nodes": "landmark graph capacity (paper 300)",
+    "landmark_min_separation": "farthest-point sampling stops when the farthest candidate left is within this TemporalDist of a node: 0 drops candidates read at 0 (also where the critic's Q >= 0 clamps far pairs to 0); negative keeps all up to max_nodes (ours, session 49)",
     "max_waypoints": "waypoint slots per plan (goal included)",
     "graph_every": "M: iterations between alpha refits / graph rebuilds",
     "top_k": "curriculum: top-k landmarks by geodesic distance (ours: 20)",

@@ -482,6 +482,7 @@ class Trainer:
         pairwise = lambda a, b: self.agent.distance_from_embeddings(m.agent, a[:, None], b[None])
         g = graph_lib.build_graph(emb, lm.filled, pairwise, self.max_nodes, hp["cutoff"],
                                   cand_codes=jnp.arange(cfg.num_codes, dtype=jnp.int32),
+                                  min_separation=cfg.landmark_min_separation,
                                   hop_cost=hp["graph_hop_cost"])
         safe = jnp.maximum(g.node_code, 0)
         g = g.replace(nodes=jnp.where(g.node_mask[:, None, None, None], lm.image[safe], 0)
@@ -609,7 +610,8 @@ class Trainer:
             valid = jnp.ones(cands.shape[0], bool)
         pairwise = lambda a, b: self.agent.pairwise_temporal_distance(m.agent, a, b)
         g = graph_lib.build_graph(cands, valid, pairwise, self.max_nodes, hp["cutoff"],
-                                  cand_codes=codes, hop_cost=hp["graph_hop_cost"])
+                                  cand_codes=codes, hop_cost=hp["graph_hop_cost"],
+                                  min_separation=cfg.landmark_min_separation)
         return m.replace(vq=vq, graph=g, alpha=jnp.asarray(alpha, jnp.float32), kl=kl,
                          curriculum=curr_lib.reset_counts(m.curriculum))
 
@@ -739,6 +741,8 @@ class Trainer:
                    "goal_reachable": jnp.mean(plan.reachable.astype(jnp.float32)),
                    "eval_goal_reachable": jnp.mean(plan_both.reachable[n:].astype(jnp.float32)),
                    "random_phase": random_phase.astype(jnp.float32)}
+        if self.image:  # the rebuild's candidates: graph_nodes below it were dropped by Alg. 2
+            metrics["landmarks_filled"] = jnp.sum(m.images.landmarks.filled)
         return m, metrics
 
     # ------------------------------------------------------------------ a chunk

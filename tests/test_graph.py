@@ -147,6 +147,23 @@ def test_build_graph_sparsifies_and_dedups_codes(monkeypatch):
     np.testing.assert_allclose(g_rows.geodesic, g.geodesic, rtol=1e-6)
 
 
+def test_build_graph_min_separation_keeps_candidates_a_saturated_critic_reads_at_zero():
+    """A critic whose Q >= 0 on most pairs reads TemporalDist 0 between distinct landmarks (the
+    clamp): farthest-point sampling's default stop (``min_separation`` 0) then keeps only the
+    candidates read apart; a negative ``min_separation`` keeps every one up to the capacity."""
+    rng = np.random.default_rng(5)
+    cands = jnp.asarray(rng.uniform(-6, 6, (12, 4)), jnp.float32)
+    far = np.zeros((12, 12), np.float32)
+    far[0, 1] = far[1, 0] = 4.0  # only candidates 0 and 1 are read apart
+    saturated = lambda a, b: jnp.asarray(far)[: a.shape[0], : b.shape[0]]
+    build_sep = jax.jit(lambda sep: G.build_graph(cands, jnp.ones(12, bool), saturated, 12, 3.0,
+                                                  cand_codes=jnp.arange(12), min_separation=sep))
+    assert int(build_sep(0.0).node_mask.sum()) == 2
+    g = build_sep(-1.0)
+    assert int(g.node_mask.sum()) == 12 and sorted(np.asarray(g.node_code)) == list(range(12))
+    assert int(build_sep(5.0).node_mask.sum()) == 1  # a real separation binds earlier
+
+
 # hand-made chain: nodes at x = 0, 2, 4, 6, 8; neighbours linked (cutoff 2.5)
 CHAIN = np.array([[x, 0.0, 0.0] for x in (0, 2, 4, 6, 8)], np.float32)
 

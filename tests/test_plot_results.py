@@ -111,6 +111,9 @@ def test_compare_pools_runs_into_arms_and_reads_success_at_a_budget(tmp_path):
     t = plot_results.arm_table(members[:2], budget=2500)
     assert t["seeds"] == 2 and t["env_steps_to_0.9"] == [2000, 4000]
     assert t["success_at_budget"] == [1.0, 0.5] and t["success_at_budget_mean"] == 0.75
+    assert t["ended_before_budget"] == {}
+    assert plot_results.arm_table(members[:1], budget=9000)["ended_before_budget"] == {
+        "a/full/seed0": 6000}  # the run ended at 6000 < 9000
     assert plot_results.parse_arms(["x=r1,r2", "y=r3"]) == [("x", ["r1", "r2"]), ("y", ["r3"])]
     for bad in (["r1"], ["=r1"], ["x="], ["x=r1", "x=r2"]):
         with pytest.raises(ValueError, match="--compare"):
@@ -120,7 +123,34 @@ def test_compare_pools_runs_into_arms_and_reads_success_at_a_budget(tmp_path):
                           "--out", str(tmp_path / "c.png")], capture_output=True, text=True,
                          check=True)
     assert "| one | 4 |" in out.stdout and "| two | 8 |" in out.stdout
+    assert "ended before the budget" not in out.stdout
     assert (tmp_path / "c.png").stat().st_size > 0
     bad = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "plot_results.py"),
                           "--compare", "nolabel"], capture_output=True, text=True)
     assert bad.returncode == 2 and "LABEL=RUN" in bad.stderr
+
+
+def test_graph_node_collapse_counts_small_graphs_after_the_first_rebuild(tmp_path):
+    """``graph_node_collapse.py``: rows before the first rebuild (0 nodes everywhere) are left
+    out; the share counts (row, member) graphs below the threshold; runs without
+    ``graph_nodes`` give no row."""
+    import graph_node_collapse as gnc
+    run = tmp_path / "r"
+    run.mkdir()
+    rows = [[0, 0], [120, 10], [125, 124], [12, 118]]
+    (run / "metrics.jsonl").write_text(
+        "".join(json.dumps({"env_steps": 1000 * i, "graph_nodes": n}) + "\n"
+                for i, n in enumerate(rows)))
+    r = gnc.collapse_row(str(run / "metrics.jsonl"), below=40)
+    assert r["run"] == "r" and r["members"] == 2 and r["rows"] == 3
+    assert (r["min"], r["max"], r["median"]) == (10, 125, 119)
+    assert r["share_below"] == pytest.approx(2 / 6) and r["filled_below"] is None
+    (run / "metrics.jsonl").write_text("".join(
+        json.dumps({"env_steps": 1, "graph_nodes": n, "landmarks_filled": [125, 90]}) + "\n"
+        for n in rows))
+    assert gnc.collapse_row(str(run / "metrics.jsonl"), below=40)["filled_below"] == 107.5
+    (tmp_path / "none.jsonl").write_text(json.dumps({"env_steps": 1, "success": [0]}) + "\n")
+    assert gnc.collapse_row(str(tmp_path / "none.jsonl"), 40) is None
+    bad = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "graph_node_collapse.py"),
+                          str(run / "metrics.jsonl"), "--below", "0"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--below" in bad.stderr

@@ -742,6 +742,30 @@ def test_graph_hop_cost_reaches_the_rebuild_the_plans_and_eq5(trainer, run_a, re
     assert all(float(h) == 0.75 for hs in seen.values() for h in hs)
 
 
+def test_landmark_min_separation_reaches_the_rebuild(trainer, run_a, restore, monkeypatch):
+    """``landmark_min_separation`` (static) is the rebuild's farthest-point stop: negative keeps
+    every decoded code as a node (up to the capacity), whatever the critic reads."""
+    from cqm_jax import graph as graph_lib
+    from cqm_jax.trainer import hparams_from_config
+
+    state, _ = restore(run_a[0])
+    m = jax.tree.map(lambda x: x[0], state.members)
+    seen = []
+
+    def spy(*a, _f=graph_lib.build_graph, **kw):
+        seen.append(inspect.signature(_f).bind(*a, **kw).arguments.get("min_separation"))
+        return _f(*a, **kw)
+
+    monkeypatch.setattr(graph_lib, "build_graph", spy)
+    hp = hparams_from_config(trainer.cfg)
+    keep_all = dataclasses.replace(trainer, cfg=trainer.cfg.replace(landmark_min_separation=-1.0))
+    g = jax.jit(keep_all._rebuild)(m, jax.random.key(3), hp).graph
+    assert seen == [-1.0]
+    assert int(g.node_mask.sum()) == keep_all.max_nodes
+    jax.jit(trainer._rebuild)(m, jax.random.key(3), hp)
+    assert seen == [-1.0, 0.0]
+
+
 def test_waypoint_test_uses_waypoint_radius_not_success_radius():
     """SPEC step 3: waypoints count as reached within 0.5 in x-y, also in the ant mazes whose
     success radius is 1.0 (until session 5 the trainer used the env's success test)."""
@@ -918,6 +942,7 @@ BAD = [  # (override, field, value as it must appear in the message)
     (dict(waypoint_radius=0.0), "waypoint_radius", "0.0"),
     (dict(graph_hop_cost=-1.0), "graph_hop_cost", "-1.0"),
     (dict(graph_hop_cost=float("inf")), "graph_hop_cost", "inf"),
+    (dict(landmark_min_separation=float("nan")), "landmark_min_separation", "nan"),
     (dict(matmul_precision="tf32"), "matmul_precision", "tf32"),  # the tests run on a CPU
 ]
 

@@ -587,6 +587,8 @@ def test_tiny_viz_run_end_to_end(run_a, env, trainer):
             if k not in ("env_steps", "kl"):
                 assert all(math.isfinite(x) for x in v), (k, v)
     assert rows[-1]["graph_nodes"][0] > 0 and math.isfinite(rows[-1]["kl"][0])
+    assert all(r["landmarks_filled"][0] >= r["graph_nodes"][0] for r in rows)
+    assert rows[-1]["landmarks_filled"][0] > 0
     for png in ("curves.png", "graph.png", "curriculum_goals.png"):
         with open(os.path.join(run_dir, png), "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n", png

@@ -732,6 +732,9 @@ class Trainer:
                    **{"vq_" + k: v for k, v in vq_met.items()},
                    "alpha": m.alpha, "kl": m.kl, "graph_nodes": jnp.sum(m.graph.node_mask),
                    "graph_edges": jnp.sum(jnp.isfinite(m.graph.edge_dist)),
+                   # the longest finite geodesic between nodes (Eq. 4, + hop cost): a graph
+                   # critic that reads far landmarks close shows as a small value
+                   "graph_geodesic_max": _max_finite_geodesic(m.graph),
                    "curriculum_goal_distance": jnp.mean(to_final),
                    "final_goal_share": jnp.mean(is_final.astype(jnp.float32)),
                    "waypoints": jnp.mean(plan.count.astype(jnp.float32)),
@@ -836,6 +839,12 @@ def _mean_of_draws(estimate, keys, repeats: int):
         return estimate(*keys)
     split = tuple(jax.random.split(k, repeats) for k in keys)
     return jnp.mean(jax.lax.map(lambda ks: estimate(*ks), split))
+
+
+def _max_finite_geodesic(g) -> jax.Array:
+    """The largest finite geodesic between two of the graph's nodes (0 without a pair)."""
+    pair = g.node_mask[:, None] & g.node_mask[None, :]
+    return jnp.max(jnp.where(pair & jnp.isfinite(g.geodesic), g.geodesic, 0.0))
 
 
 def make_vq(cfg: Config, env):

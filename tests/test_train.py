@@ -130,6 +130,7 @@ def test_tiny_run_end_to_end(run_a, env):
     assert rows[0]["random_phase"] == [1.0, 1.0]
     # graph_every=2: the world model was rebuilt, so the graph has nodes and alpha a finite KL.
     assert all(n > 0 for n in rows[-1]["graph_nodes"])
+    assert all(g >= 0 and math.isfinite(g) for g in rows[-1]["graph_geodesic_max"])
     assert all(math.isfinite(x) for x in rows[-1]["kl"])
     for k in ("success_any", "alpha", "critic_loss", "vq_loss", "graph_critic_loss"):
         assert k in rows[0]
@@ -762,6 +763,11 @@ def test_landmark_min_separation_reaches_the_rebuild(trainer, run_a, restore, mo
     g = jax.jit(keep_all._rebuild)(m, jax.random.key(3), hp).graph
     assert seen == [-1.0]
     assert int(g.node_mask.sum()) == keep_all.max_nodes
+    # the metric graph_geodesic_max: the largest finite geodesic among the nodes
+    from cqm_jax.trainer import _max_finite_geodesic
+    nm = np.asarray(g.node_mask)
+    geo = np.asarray(g.geodesic)[np.ix_(nm, nm)]
+    assert float(_max_finite_geodesic(g)) == pytest.approx(float(np.max(geo[np.isfinite(geo)])))
     jax.jit(trainer._rebuild)(m, jax.random.key(3), hp)
     assert seen == [-1.0, 0.0]
 

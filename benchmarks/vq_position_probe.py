@@ -79,6 +79,9 @@ def main(argv=None):
     cfg = config_lib.load_preset(args.preset or args.env)
     if cfg.env != args.env:
         raise ValueError(f"--preset: its env is {cfg.env!r}, not --env {args.env!r}")
+    if args.samples < cfg.num_codes:  # the Voronoi reference draws num_codes distinct centres
+        raise ValueError(f"--samples: must be at least the preset's num_codes "
+                         f"({cfg.num_codes}), got {args.samples}")
     env = envs_mjx.make(args.env, image_size=cfg.image_size)
     inner = env.inner
     cells = jnp.asarray(route_cells(inner.spec))
@@ -111,10 +114,10 @@ def main(argv=None):
 
     quantize = jax.jit(lambda st, x: jax.lax.map(lambda b: vq.quantize(st, b)[0], x,
                                                  batch_size=256))
-    recon = jax.jit(lambda st, x: jnp.mean(jax.lax.map(  # x: (chunks, 64, *image)
-        lambda b: jnp.mean((vq.reconstruct(st, b) - b.astype(jnp.float32)) ** 2), x)))
-    n_rec = max(1, min(512, args.samples) // 64) * 64 if args.samples >= 64 else args.samples
-    held_rec = held[:n_rec].reshape((-1, min(64, n_rec)) + held.shape[1:])
+    recon = jax.jit(lambda st, x: jnp.mean(jax.lax.map(  # per-image pixel MSE, 64 at a time
+        lambda o: jnp.mean((vq.reconstruct(st, o) - o.astype(jnp.float32)) ** 2), x,
+        batch_size=64)))
+    held_rec = held[:512]
     held_f = np.asarray(held, np.float32)
     mean_mse = float(np.mean((held_f - held_f.mean(0)) ** 2))
     centres = train_xy[np.asarray(jax.random.choice(k_vor, n_pool, (cfg.num_codes,), replace=False))]

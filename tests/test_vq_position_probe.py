@@ -28,3 +28,8 @@ def test_xy_r2_is_one_for_codes_of_one_place_and_zero_for_one_code():
 def test_bad_counts_are_refused_naming_the_flag(flag):
     with pytest.raises(ValueError, match=flag):
         probe.main([flag, "0"])
+
+
+def test_fewer_samples_than_codes_is_refused_before_any_rendering():
+    with pytest.raises(ValueError, match="--samples: must be at least the preset's num_codes"):
+        probe.main(["--samples", "100"])

@@ -6,10 +6,10 @@ One row per run: members, rows after the first rebuild (``graph_nodes`` > 0 in a
 the nodes' min / median / max over those rows and members, the share of (row, member)
 values below ``--below``, and for image runs that log it (session 49 on) the median
 ``landmarks_filled`` (the rebuild's candidates) of those small graphs. Farthest-point sampling
-stops when the farthest candidate left is read within ``landmark_min_separation`` (default 0)
-of a node, and TemporalDist is clamped at 0 where the graph critic's Q >= 0, so a critic that
-is optimistic about most pairs leaves a graph of a few nodes out of ~125 decoded codes
-(session 49). Runs without ``graph_nodes`` are skipped.
+stopped when the farthest candidate left was read within ``landmark_min_separation`` (0, the
+default until session 50; -1 since, no stop) of a node, and TemporalDist is clamped at 0 where
+the graph critic's Q >= 0, so a critic that is optimistic about most pairs left a graph of a
+few nodes out of ~125 decoded codes (session 49). Runs without ``graph_nodes`` are skipped.
 """
 from __future__ import annotations
 

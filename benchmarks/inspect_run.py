@@ -283,7 +283,8 @@ def recut_member(trainer, m, hp, key, cutoffs):
 
     def one(cut):
         gc = graph_lib.build_graph(g.nodes, g.node_mask, pairwise, trainer.max_nodes, cut,
-                                   cand_codes=g.node_code, hop_cost=hop)
+                                   cand_codes=g.node_code, hop_cost=hop,
+                                   min_separation=trainer.cfg.landmark_min_separation)
         d = graph_lib.geodesic_from_start(gc, gstart, dist, 1.0, hop)
         plan = graph_lib.plan_path(gc, gstart, goal, dist, trainer.cfg.max_waypoints, 1.0, hop)
         return {"reach": jnp.sum(jnp.isfinite(d) & gc.node_mask), "node_mask": gc.node_mask,

@@ -295,7 +295,8 @@ def main(argv=None):
         out = []
         for hop in (0.0, 1.0):
             g = graph_lib.build_graph(emb, jnp.ones(gn, bool), pair, max_nodes=gn,
-                                      cutoff=cfg.cutoff, hop_cost=hop)
+                                      cutoff=cfg.cutoff, hop_cost=hop,
+                                      min_separation=cfg.landmark_min_separation)
             # the sparsification orders the nodes; node_code is each one's candidate index
             geo = graph_lib.geodesic_from_start(g, e0, dist, True, hop)
             out.append((to_candidate_order(g, geo), jnp.sum(jnp.isfinite(g.edge_dist))))

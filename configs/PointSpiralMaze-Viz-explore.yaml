@@ -3,7 +3,10 @@
 # benchmarks/results/pointspiralmaze_viz_h100_session48_seed2_explore1/, ..._seed3_explore1/).
 # Every key below departs from the paper (README, "Choices"); PointSpiralMaze-Viz.yaml keeps the
 # paper's values of these keys. Two seeds on one card: a recipe measured, not a claim about
-# every seed.
+# every seed. Sessions 48-49 ran at landmark_min_separation 0, the default then (seeds 0 and 1
+# did not reach the goal by 120k / 104k); since session 50 the default -1 keeps every landmark
+# in the graph (the paper's Alg. 2), and with it seed 1 reached the goal at 88k, seed 0 not by
+# 88k (README, Results).
 base: PointSpiralMaze-Viz
 # alpha's KDE on the images' underlying states (privileged, read by alpha alone), with the state
 # envs' Eq. 6 values: the latent KL does not read coverage on -Viz images

@@ -216,14 +216,16 @@ class Config:
     vq_lr: float = 1e-3
     # --- graph and curriculum
     max_nodes: int = 300
-    # Alg. 2's stop (ours, session 49): farthest-point sampling ends early when the farthest
-    # remaining candidate lies within this TemporalDist of a selected node. 0 (the default):
-    # only candidates read at distance 0 are dropped, i.e. duplicates while the graph critic is
-    # right; but TemporalDist is clamped at 0 wherever the critic's Q >= 0, and on
-    # PointSpiralMaze-Viz 21-95 % of the rebuilds of every GPU run kept < 40 of ~125 landmarks
-    # that way (benchmarks/results/graph_node_collapse_session49.md). Negative:
-    # no early stop, every candidate up to max_nodes (Alg. 2 as written selects N). Static.
-    landmark_min_separation: float = 0.0
+    # Alg. 2 as the paper writes it selects the requested number of nodes (here up to max_nodes)
+    # with no early stop: the default -1 (any negative value) does that. 0 or more is ours
+    # (session 49): sampling stops once the farthest remaining candidate lies within this
+    # TemporalDist of a selected node. At 0 that drops only candidates read at 0, but
+    # TemporalDist is clamped at 0 wherever the graph critic's Q >= 0, and on
+    # PointSpiralMaze-Viz 21-95 % of the rebuilds of every GPU run then kept < 40 of ~125
+    # landmarks (benchmarks/results/graph_node_collapse_session49.md). 0 was the default
+    # until session 50: the results before it ran at 0 (--landmark-min-separation 0 reproduces
+    # them). Static.
+    landmark_min_separation: float = -1.0
     max_waypoints: int = 32
     # SPEC step 3: the agent moves on to the next waypoint when its x-y is within this of the
     # waypoint's, whatever the env's success radius (1.0 for the ant mazes). Traced.

@@ -100,14 +100,16 @@ def _fps_loop(row_fn, mask, n_select, exclude_fn=None, min_separation=0.0):
 
 
 def farthest_point_sample(dist: jax.Array, mask: jax.Array, n_select: int,
-                          min_separation: float | jax.Array = 0.0):
+                          min_separation: float | jax.Array = -1.0):
     """Greedy latent sparsification (paper Alg. 2) under directed temporal distance.
 
     ``DistList[j] = min over selected s of dist[s, j]`` (= TemporalDist(s -> e_j), as Alg. 2
     line 6 writes it); each round selects ``argmax DistList`` among masked, unselected
     candidates. The first pick is the first masked candidate (all start at inf). Selection stops
     (mask False for the remaining slots) when candidates run out or the farthest remaining one
-    is within ``min_separation`` (default 0: only exact duplicates are dropped).
+    is within ``min_separation``: the default -1 (any negative) never, as Alg. 2; 0 drops the
+    candidates read at 0 (duplicates, and with the clamp of ``TemporalDist`` any pair whose
+    Q >= 0).
 
     Returns selected_idx (n_select,) int32 (0 in unused slots) and selected_mask (n_select,).
     """
@@ -141,13 +143,14 @@ def empty_graph(max_nodes: int, obs_shape: int | tuple[int, ...], dtype=jnp.floa
 def build_graph(candidates: jax.Array, cand_mask: jax.Array, pairwise_dist_fn: Callable,
                 max_nodes: int = 300, cutoff: float | jax.Array = 10.0,
                 cand_codes: jax.Array | None = None,
-                min_separation: float | jax.Array = 0.0,
+                min_separation: float | jax.Array = -1.0,
                 hop_cost: float | jax.Array = 0.0) -> GraphState:
     """Rebuild the landmark graph (Alg. 1 line 21; Sec. 4.2).
 
     1. Farthest-point sparsification (Alg. 2) of the masked candidates to <= ``max_nodes``;
        up to ``DENSE_FPS_MAX`` candidates on the full (M, M) matrix, beyond that with rows
-       computed on demand (``max_nodes * M`` critic calls, not ``M * M``).
+       computed on demand (``max_nodes * M`` critic calls, not ``M * M``); no early stop
+       unless ``min_separation`` >= 0 (``farthest_point_sample``).
        Candidates sharing a VQ code (``cand_codes``) are the same decoded landmark: selecting
        one removes the others.
     2. Pairwise d(i -> j) among the nodes; edge i -> j (i != j, both valid) when

@@ -84,7 +84,7 @@ FIELD_HELP = {
     "image_shift": "image envs: DrQ random shift, pixels of edge padding before a random crop of every image an agent update reads (0: off); ours",
     "conv_dtype": "image envs: every convolution's computation dtype (critic encoders, conv VQ-VAE): float32, or bfloat16 (params, Adam, Dense layers, codebook, losses stay float32); ours",
     "max_nodes": "landmark graph capacity (paper 300)",
-    "landmark_min_separation": "farthest-point sampling stops when the farthest candidate left is within this TemporalDist of a node: 0 drops candidates read at 0 (also where the critic's Q >= 0 clamps far pairs to 0); negative keeps all up to max_nodes (ours, session 49)",
+    "landmark_min_separation": "farthest-point sampling's early stop: negative (the default, -1) none, every candidate up to max_nodes as the paper's Alg. 2; 0 or more (ours) stops when the farthest candidate left is within this TemporalDist of a node (at 0 also where the critic's Q >= 0 clamps far pairs to 0; the default until session 50)",
     "max_waypoints": "waypoint slots per plan (goal included)",
     "graph_every": "M: iterations between alpha refits / graph rebuilds",
     "top_k": "curriculum: top-k landmarks by geodesic distance (ours: 20)",
@@ -218,11 +218,17 @@ def members_of(cfg: Config, sweeps: dict[str, list[float]], ablations: bool = Fa
     return labels, hp
 
 
+# fields whose default changed after they were added, with the value a run directory whose
+# config.json predates the field ran at (so it resumes and reopens as it ran)
+_DEFAULT_BEFORE_FIELD = {"landmark_min_separation": 0.0}  # default -1 from session 50
+
+
 def load_run_config(run_dir: str):
-    """(config, sweeps, ablations) of a run directory's ``config.json`` (what ``run`` wrote)."""
+    """(config, sweeps, ablations) of a run directory's ``config.json`` (what ``run`` wrote).
+    A key it lacks takes the current default, except those of ``_DEFAULT_BEFORE_FIELD``."""
     with open(os.path.join(run_dir, "config.json")) as f:
         saved = json.load(f)
-    cfg = config_lib.from_dict(saved["config"])
+    cfg = config_lib.from_dict({**_DEFAULT_BEFORE_FIELD, **saved["config"]})
     sweeps = {k: list(v) for k, v in saved["sweeps"].items()}
     return cfg, sweeps, bool(saved.get("ablations", False))
 

@@ -744,8 +744,9 @@ def test_graph_hop_cost_reaches_the_rebuild_the_plans_and_eq5(trainer, run_a, re
 
 
 def test_landmark_min_separation_reaches_the_rebuild(trainer, run_a, restore, monkeypatch):
-    """``landmark_min_separation`` (static) is the rebuild's farthest-point stop: negative keeps
-    every decoded code as a node (up to the capacity), whatever the critic reads."""
+    """``landmark_min_separation`` (static) is the rebuild's farthest-point stop: negative (the
+    default) keeps every decoded code as a node (up to the capacity), whatever the critic
+    reads; 0 or more reaches ``build_graph`` as given."""
     from cqm_jax import graph as graph_lib
     from cqm_jax.trainer import hparams_from_config
 
@@ -759,7 +760,8 @@ def test_landmark_min_separation_reaches_the_rebuild(trainer, run_a, restore, mo
 
     monkeypatch.setattr(graph_lib, "build_graph", spy)
     hp = hparams_from_config(trainer.cfg)
-    keep_all = dataclasses.replace(trainer, cfg=trainer.cfg.replace(landmark_min_separation=-1.0))
+    keep_all = trainer
+    assert keep_all.cfg.landmark_min_separation == -1.0
     g = jax.jit(keep_all._rebuild)(m, jax.random.key(3), hp).graph
     assert seen == [-1.0]
     assert int(g.node_mask.sum()) == keep_all.max_nodes
@@ -768,7 +770,8 @@ def test_landmark_min_separation_reaches_the_rebuild(trainer, run_a, restore, mo
     nm = np.asarray(g.node_mask)
     geo = np.asarray(g.geodesic)[np.ix_(nm, nm)]
     assert float(_max_finite_geodesic(g)) == pytest.approx(float(np.max(geo[np.isfinite(geo)])))
-    jax.jit(trainer._rebuild)(m, jax.random.key(3), hp)
+    stop = dataclasses.replace(trainer, cfg=trainer.cfg.replace(landmark_min_separation=0.0))
+    jax.jit(stop._rebuild)(m, jax.random.key(3), hp)
     assert seen == [-1.0, 0.0]
 
 
@@ -1196,6 +1199,24 @@ def test_resume_extends_the_budget_with_env_steps(run_copy, run_a, restore, caps
     assert summary["chunks_done"] == 1 and summary["env_steps"] == run_a[1]["env_steps"]
     assert metrics_lines(run_copy) == metrics_lines(run_a[0])
     assert_same_state(restore(run_copy)[0], restore(run_a[0])[0])
+
+
+def test_run_config_before_a_field_keeps_the_value_it_ran_at(run_copy):
+    """A config.json written before ``landmark_min_separation`` existed ran at 0 (the stop at
+    TemporalDist 0), now that the default is -1: resuming or reopening it reads 0; a
+    config.json that names the field keeps its own value."""
+    assert config_lib.Config().landmark_min_separation == -1.0
+    path = os.path.join(run_copy, "config.json")
+    with open(path) as f:
+        saved = json.load(f)
+    assert train.load_run_config(run_copy)[0].landmark_min_separation == \
+        saved["config"]["landmark_min_separation"]
+    del saved["config"]["landmark_min_separation"]
+    with open(path, "w") as f:
+        json.dump(saved, f)
+    assert train.load_run_config(run_copy)[0].landmark_min_separation == 0.0
+    old = train.load_run_config(run_copy)[0]
+    assert old.replace(landmark_min_separation=CFG.landmark_min_separation) == CFG
 
 
 def test_mismatched_checkpoint_refused_by_run(run_copy):

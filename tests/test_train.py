@@ -771,7 +771,7 @@ def test_landmark_min_separation_reaches_the_rebuild(trainer, run_a, restore, mo
     geo = np.asarray(g.geodesic)[np.ix_(nm, nm)]
     assert float(_max_finite_geodesic(g)) == pytest.approx(float(np.max(geo[np.isfinite(geo)])))
     stop = dataclasses.replace(trainer, cfg=trainer.cfg.replace(landmark_min_separation=0.0))
-    jax.jit(stop._rebuild)(m, jax.random.key(3), hp)
+    jax.eval_shape(stop._rebuild, m, jax.random.key(3), hp)  # traced, not compiled
     assert seen == [-1.0, 0.0]
 
 

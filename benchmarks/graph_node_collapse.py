@@ -14,10 +14,13 @@ few nodes out of ~125 decoded codes (session 49). Runs without ``graph_nodes`` a
 from __future__ import annotations
 
 import argparse
-import json
 import os
+import sys
 
 import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from benchmarks.results_io import read_metrics  # noqa: E402
 
 
 def collapse_row(path: str, below: int) -> dict | None:
@@ -26,14 +29,12 @@ def collapse_row(path: str, below: int) -> dict | None:
     ``filled_below``: the median ``landmarks_filled`` (image runs from session 49 on: the
     rebuild's candidates) over the values below ``below``; None without it or such values."""
     vals, filled = [], []
-    with open(path) as f:
-        for line in f:
-            row = json.loads(line)
-            nodes = row.get("graph_nodes")
-            if nodes is not None and np.any(np.asarray(nodes, float) > 0):
-                vals.append(np.asarray(nodes, float))
-                filled.append(np.asarray(row.get("landmarks_filled", np.full(len(nodes), np.nan)),
-                                         float))
+    for row in read_metrics(path):
+        nodes = row.get("graph_nodes")
+        if nodes is not None and np.any(np.asarray(nodes, float) > 0):
+            vals.append(np.asarray(nodes, float))
+            filled.append(np.asarray(row.get("landmarks_filled", np.full(len(nodes), np.nan)),
+                                     float))
     if not vals:
         return None
     a, f = np.stack(vals), np.stack(filled)
@@ -46,7 +47,7 @@ def collapse_row(path: str, below: int) -> dict | None:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("metrics", nargs="+", help="metrics.jsonl files")
+    ap.add_argument("metrics", nargs="+", help="metrics.jsonl files (or metrics.jsonl.gz)")
     ap.add_argument("--below", type=int, default=40, help="a graph of fewer nodes counts")
     args = ap.parse_args()
     if args.below < 1:

@@ -148,12 +148,13 @@ def main(argv=None):
         n_near = int(round(args.near_share * args.samples))
         near_t, near_h = achieved_sets(make_rollouts(inner, cells[:c]), c, n_near,
                                        inner.observation_size)
-        far_t, far_h = achieved_sets(make_rollouts(inner, cells[c:]), n_cells - c,
-                                     args.samples - n_near, inner.observation_size)
+        far_rollouts = make_rollouts(inner, cells[c:])  # one jitted function for both draws
+        far_t, far_h = achieved_sets(far_rollouts, n_cells - c, args.samples - n_near,
+                                     inner.observation_size)
         train_states = jnp.concatenate([near_t, far_t])
         held_states = jnp.concatenate([near_h, far_h])
-        far_only = achieved_sets(make_rollouts(inner, cells[c:]), n_cells - c,
-                                 args.samples // 2, inner.observation_size)[1]
+        far_only = achieved_sets(far_rollouts, n_cells - c, args.samples // 2,
+                                 inner.observation_size)[1]
     else:
         train_states, held_states = achieved_sets(make_rollouts(inner, cells), n_cells,
                                                   args.samples, inner.observation_size)

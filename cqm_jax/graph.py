@@ -77,8 +77,9 @@ def floyd_warshall(dist: jax.Array) -> tuple[jax.Array, jax.Array]:
     return jax.lax.fori_loop(0, n, relax, (d0, nh0))
 
 
-def _fps_loop(row_fn, mask, n_select, exclude_fn=None, min_separation=0.0):
-    """Shared body of Alg. 2; ``row_fn(i) -> (M,)`` gives d(cand_i -> all candidates)."""
+def _fps_loop(row_fn, mask, n_select, exclude_fn, min_separation):
+    """Shared body of Alg. 2; ``row_fn(i) -> (M,)`` gives d(cand_i -> all candidates). The
+    callers give ``min_separation`` (their defaults: ``farthest_point_sample``)."""
     m = mask.shape[0]
     dist_list = jnp.where(mask, jnp.inf, -jnp.inf)
 

@@ -260,6 +260,8 @@ class AntMazeEnv(XYGoalTask):
         goals[:, :2] = self.spec.goals_xy
         self.final_goals = goals
         self.wall_grid = np.pad(~self.spec.free, 1, constant_values=True)
+        # jitted once per env, as the point's MJX step: later traces of ``step`` reuse its jaxpr
+        self._physics = jax.jit(self._physics_impl)
 
     def reference_xml(self, full_walls: bool = True) -> str:
         """This env's XML, or with ``full_walls`` the brute-force model in which every wall cell
@@ -274,6 +276,9 @@ class AntMazeEnv(XYGoalTask):
     def physics(self, qpos, qvel, qacc_warmstart, ctrl):
         """``frame_skip`` MJX steps from ``(qpos, qvel, qacc_warmstart)`` under ``ctrl``; returns
         the three after them. The local walls follow the torso before every step."""
+        return self._physics(qpos, qvel, qacc_warmstart, ctrl)
+
+    def _physics_impl(self, qpos, qvel, qacc_warmstart, ctrl):
         m = self.mjx_model
 
         def substep(d, _):

@@ -172,14 +172,21 @@ class PointMazeEnv(XYGoalTask):
         self.mj_model.opt.iterations = solver_iterations
         self.mj_model.opt.ls_iterations = ls_iterations
         self.mjx_model = mjx.put_model(self.mj_model)
+        # jitted once per env: every later trace of ``step`` (each trainer variant, each
+        # rollout of a process) reuses its jaxpr instead of tracing MJX's Python again (most of
+        # tracing a tiny training chunk); XLA inlines the call, so what runs is the same
+        self._mjx_step = jax.jit(self._mjx_step_impl)
 
     # ----------------------------------------------------------------- dynamics
-    def _physics_step(self, qpos: jax.Array, qvel: jax.Array):
-        if not self.physics:
-            return qpos, qvel
+    def _mjx_step_impl(self, qpos: jax.Array, qvel: jax.Array):
         data = mjx.make_data(self.mjx_model).replace(qpos=qpos, qvel=qvel)
         data = mjx.step(self.mjx_model, data)
         return data.qpos, data.qvel
+
+    def _physics_step(self, qpos: jax.Array, qvel: jax.Array):
+        if not self.physics:
+            return qpos, qvel
+        return self._mjx_step(qpos, qvel)
 
     def _obs(self, qpos, qvel):
         return jnp.concatenate([qpos, qvel]).astype(jnp.float32)

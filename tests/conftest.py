@@ -36,13 +36,19 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
-# Longest first (seconds of one file's tests, session 13, this 2-core machine, both workers
-# busy); test_train (which compiles the tiny trainer) well before test_notebook, whose kernel
-# then finds the same program in the persistent cache. Files not listed run after these.
-FILE_ORDER = ("test_vision_trainer.py", "test_train.py", "test_baseline.py", "test_sharding.py",
-              "test_point.py", "test_agents.py", "test_ant.py", "test_notebook.py",
-              "test_cpu_linalg.py", "test_vision.py", "test_vqvae.py", "test_buffer.py",
-              "test_curriculum.py", "test_profile_trace.py", "test_graph.py", "test_waypoints.py")
+# Longest first (seconds of one file's tests in session 51's default run, this 2-core machine,
+# both workers busy: test_vision_trainer ~250 after its chunk left XLA's defaults, test_train
+# 295, test_vqvae 155, test_point 141, test_sharding 140, test_offline_probe 135, test_agents
+# 130, test_member_map 96, test_ant 96, test_baseline ~90 once its learning check went to the
+# slow run, test_vision 80, test_notebook 76, the rest under 40). test_train (which compiles the
+# tiny trainer) runs well before test_sharding, test_member_map and test_notebook, which then
+# find its program in the persistent cache. Files not listed run after these.
+FILE_ORDER = ("test_vision_trainer.py", "test_train.py", "test_vqvae.py", "test_point.py",
+              "test_sharding.py", "test_offline_probe.py", "test_agents.py", "test_member_map.py",
+              "test_ant.py", "test_baseline.py", "test_vision.py", "test_notebook.py",
+              "test_cpu_linalg.py", "test_eval_goals.py", "test_buffer.py", "test_plot_results.py",
+              "test_curriculum.py", "test_graph.py", "test_inspect_run.py", "test_waypoints.py",
+              "test_profile_trace.py", "test_vq_position_probe.py", "test_bin_metrics.py")
 
 
 def pytest_collection_modifyitems(session, config, items):

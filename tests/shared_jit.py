@@ -24,28 +24,19 @@ def shared_make_train(cfg, env, n_members=None):
     return _TRAINERS[key]
 
 
-_OPTIONS = {}  # the running module's CHUNK_COMPILER_OPTIONS (set by the fixture)
-
-
 def shared_shard_train(trainer, key, hparams, devices=None, compiler_options=None):
-    """``sharding.shard_train``, built once per trainer; ``hparams`` placed like the first ones.
-    The chunk compiles with the test module's ``CHUNK_COMPILER_OPTIONS`` if it has them."""
+    """``sharding.shard_train``, built once per trainer; ``hparams`` placed like the first ones."""
     if id(trainer) not in _JITTED:
-        opts = compiler_options if compiler_options is not None else _OPTIONS.get("chunk")
-        _JITTED[id(trainer)] = (trainer, _shard_train(trainer, key, hparams, devices, opts))
+        _JITTED[id(trainer)] = (trainer, _shard_train(trainer, key, hparams, devices,
+                                                      compiler_options))
     init_fn, chunk_fn, hp, state_sh, mesh = _JITTED[id(trainer)][1]
     hparams = jax.device_put(hparams, jax.tree.map(lambda x: x.sharding, hp))
     return init_fn, chunk_fn, hparams, state_sh, mesh
 
 
 @pytest.fixture(scope="module", autouse=True)
-def shared_jit(request):
-    _OPTIONS["chunk"] = getattr(request.module, "CHUNK_COMPILER_OPTIONS", None)
+def shared_jit():
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(train, "make_train", shared_make_train)
         mp.setattr(sharding, "shard_train", shared_shard_train)
         yield
-    # a later module that calls shared_shard_train without this fixture (test_sharding) must
-    # not inherit this module's options: test_vision_trainer's FULL_OPT would make its chunk
-    # another program than test_train's, with no persistent-cache hit
-    _OPTIONS.pop("chunk", None)

@@ -244,6 +244,12 @@ def learn_open_maze(kind, n_iterations, seed=0, eval_keys=(100, 101)):
             "env_steps": int(state.env_steps)}
 
 
+# Slow run only (session 51): 40 s alone on this 2-core CPU, 117 s of the default run's two
+# workers, its longest test. It is one seed at 40 iterations (of seeds 0-3 there, seed 1 ends
+# at 0.56, under the 0.75 bar); test_her_learns_open_maze_reliably below is the 3-seed TD3 and
+# SAC version. The default run's learning checks are test_agents' probe chains (analytic Q and
+# temporal distance, TD3 and SAC, float32 and bfloat16).
+@pytest.mark.slow
 def test_td3_her_learns_open_maze():
     result = learn_open_maze("td3", 40)  # 32,000 env steps and updates
     print("open maze TD3:", result)

@@ -3,8 +3,10 @@ latents, config validation, and a tiny -Viz run end to end that resumes bitwise.
 
 One config (``configs/tiny-viz.yaml``: 16x16 images, 20-step episodes, one seed) and, as in
 ``test_train.py``, one Trainer and one set of jitted functions for every run of the module, so
-the chunk is traced and compiled once (~130 s cold on a 2-core CPU, most of it for the MJX
-physics step and the ray caster inside the chunk; the rest of the module takes ~50 s cold).
+the chunk is traced and compiled once, at conftest's fast-compile flags like every other module
+(session 51, alone on this 2-core CPU: compile 44 s and a chunk 1.0 s, against 74 s and 0.4 s
+at XLA's defaults; in session 12 the ray caster had run 20x slower at those flags, which
+made this module compile at the defaults until then).
 """
 
 import json
@@ -24,14 +26,10 @@ from cqm_jax.agents import make_agent
 from cqm_jax.buffer import make_image_buffer
 from cqm_jax.trainer import LandmarkState, make_train
 
-from compile_opts import FULL_OPT
 from jaxpr_eqns import eqns
 from shared_jit import shared_jit, shared_make_train  # noqa: F401 (the autouse fixture)
 
 CFG = config_lib.load_preset("tiny-viz")
-# The -Viz chunk runs its ray caster ~20x slower at conftest's fast-compile flags (a tiny run's
-# chunk: 53 s instead of 2.3 s, session 12), so this module compiles it at XLA's defaults.
-CHUNK_COMPILER_OPTIONS = FULL_OPT
 IMG = (CFG.image_size, CFG.image_size, 3)
 
 

@@ -16,13 +16,15 @@ SMALL = ["--episodes", "4", "--updates", "20", "--chunk", "10", "--eval-every", 
          "--eval-goals", "16", "--cross-pairs", "32", "--graph-nodes", "8", "--top-k", "3"]
 
 
-# the image probe with its default (ego) camera in the slow run: the top-down case runs the
-# same image path (38 s a case on this CPU, session 45)
+# the image probe in the slow run, both cameras (38 s a case alone on this CPU, session 45;
+# the top-down one 67 s of the default run's two workers in session 51, whose default run had
+# reached its 15-minute budget); the default run keeps the state case, policy phase included
 @pytest.mark.parametrize("extra", [["--preset", "tiny", "--policy-updates", "20",
                                     "--policy-rounds", "2"],
                                    pytest.param(["--preset", "tiny-viz"], marks=pytest.mark.slow),
-                                   ["--preset", "tiny-viz", "--camera", "topdown",
-                                    "--env-kw", "fov_deg=100"]])
+                                   pytest.param(["--preset", "tiny-viz", "--camera", "topdown",
+                                                 "--env-kw", "fov_deg=100"],
+                                                marks=pytest.mark.slow)])
 def test_probe_rows(extra, tmp_path):
     out = tmp_path / "probe.json"
     rows = offline_probe.main(SMALL + extra + ["--out", str(out)])

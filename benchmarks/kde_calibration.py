@@ -75,16 +75,27 @@ def make_rollouts(env, cells, heading="uniform"):
     return jax.jit(jax.vmap(roll))
 
 
-def achieved_sets(rollouts, c, n, obs_size):
-    """Two draws of ``n`` observations (achieved samples, and the ``like`` states the final-goal
-    examples copy) from 128 episodes spread over the first ``c`` route cells."""
+def achieved_pool(rollouts, c, obs_size):
+    """The observations (128 * 150, obs) of 128 episodes spread over the first ``c`` route
+    cells (``rollouts`` from ``make_rollouts``; the episodes' keys depend on ``c`` only)."""
     import jax
     import jax.numpy as jnp
     which = jnp.asarray(np.resize(np.arange(c), 128))
-    obs = rollouts(jax.random.split(jax.random.PRNGKey(c), 128), which).reshape(-1, obs_size)
+    return rollouts(jax.random.split(jax.random.PRNGKey(c), 128), which).reshape(-1, obs_size)
+
+
+def draw_sets(obs, n):
+    """Two draws of ``n`` observations of ``obs`` (achieved samples, and the ``like`` states
+    the final-goal examples copy)."""
+    import jax
     q = obs[jax.random.randint(jax.random.PRNGKey(2), (n,), 0, obs.shape[0])]
     other = obs[jax.random.randint(jax.random.PRNGKey(3), (n,), 0, obs.shape[0])]
     return q, other
+
+
+def achieved_sets(rollouts, c, n, obs_size):
+    """``draw_sets`` of ``n`` from ``achieved_pool(rollouts, c, obs_size)``."""
+    return draw_sets(achieved_pool(rollouts, c, obs_size), n)
 
 
 def main():

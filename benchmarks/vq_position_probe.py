@@ -56,7 +56,8 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from benchmarks.kde_calibration import achieved_sets, make_rollouts, route_cells  # noqa: E402
+from benchmarks.kde_calibration import (achieved_pool, achieved_sets, draw_sets,  # noqa: E402
+                                        make_rollouts, route_cells)
 from benchmarks.results_io import save_results  # noqa: E402
 
 
@@ -148,13 +149,13 @@ def main(argv=None):
         n_near = int(round(args.near_share * args.samples))
         near_t, near_h = achieved_sets(make_rollouts(inner, cells[:c]), c, n_near,
                                        inner.observation_size)
-        far_rollouts = make_rollouts(inner, cells[c:])  # one jitted function for both draws
-        far_t, far_h = achieved_sets(far_rollouts, n_cells - c, args.samples - n_near,
-                                     inner.observation_size)
+        # the far cells' episodes, rolled out once for the skewed draws and the far-only one
+        far_pool = achieved_pool(make_rollouts(inner, cells[c:]), n_cells - c,
+                                 inner.observation_size)
+        far_t, far_h = draw_sets(far_pool, args.samples - n_near)
         train_states = jnp.concatenate([near_t, far_t])
         held_states = jnp.concatenate([near_h, far_h])
-        far_only = achieved_sets(far_rollouts, n_cells - c, args.samples // 2,
-                                 inner.observation_size)[1]
+        far_only = draw_sets(far_pool, args.samples // 2)[1]
     else:
         train_states, held_states = achieved_sets(make_rollouts(inner, cells), n_cells,
                                                   args.samples, inner.observation_size)

@@ -173,8 +173,9 @@ class PointMazeEnv(XYGoalTask):
         self.mj_model.opt.ls_iterations = ls_iterations
         self.mjx_model = mjx.put_model(self.mj_model)
         # jitted once per env: every later trace of ``step`` (each trainer variant, each
-        # rollout of a process) reuses its jaxpr instead of tracing MJX's Python again (most of
-        # tracing a tiny training chunk); XLA inlines the call, so what runs is the same
+        # rollout of a process) reuses its jaxpr instead of tracing MJX's Python again (a tiny
+        # training chunk's re-trace 5.0 -> 3.2 s on a 2-core CPU, session 51); XLA inlines the
+        # call, so what runs is the same
         self._mjx_step = jax.jit(self._mjx_step_impl)
 
     # ----------------------------------------------------------------- dynamics

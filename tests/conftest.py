@@ -36,11 +36,12 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
-# Longest first (seconds of one file's tests in session 51's default run, this 2-core machine,
-# both workers busy: test_vision_trainer ~250 after its chunk left XLA's defaults, test_train
-# 295, test_vqvae 155, test_point 141, test_sharding 140, test_offline_probe 135, test_agents
-# 130, test_member_map 96, test_ant 96, test_baseline ~90 once its learning check went to the
-# slow run, test_vision 80, test_notebook 76, the rest under 40). test_train (which compiles the
+# Longest first (seconds of one file's tests in session 51's --durations run at session 50's
+# code, this 2-core machine, both workers busy: test_vision_trainer 372, test_train 295,
+# test_vqvae 155, test_point 141, test_sharding 140, test_offline_probe 135, test_agents 130,
+# test_member_map 96, test_ant 96, test_vision 80, test_notebook 76, the rest under 40;
+# test_baseline's 208 less its learning check's 117, now in the slow run, and
+# test_vision_trainer's chunk left XLA's defaults after that run, so those two are estimates). test_train (which compiles the
 # tiny trainer) runs well before test_sharding, test_member_map and test_notebook, which then
 # find its program in the persistent cache. Files not listed run after these.
 FILE_ORDER = ("test_vision_trainer.py", "test_train.py", "test_vqvae.py", "test_point.py",

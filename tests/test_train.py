@@ -1060,15 +1060,17 @@ def test_unknown_or_unreadable_config_values(tmp_path):
 
 
 def test_a_preset_file_may_start_from_another(tmp_path):
-    """``base:`` gives every key the file does not set; the shipped variant differs from its
+    """``base:`` gives every key the file does not set; each shipped variant differs from its
     base in the keys it names only; bad bases are refused naming the field."""
-    spiral = config_lib.load_preset("PointSpiralMaze-Viz")
-    variant = config_lib.load_preset("PointSpiralMaze-Viz-explore")
-    named = set(config_lib.load_yaml(os.path.join(config_lib.CONFIG_DIR,
-                                                  "PointSpiralMaze-Viz-explore.yaml"))) - {"base"}
-    differ = {f for f in config_lib.FIELDS if getattr(spiral, f) != getattr(variant, f)}
-    assert differ == named and variant.explore_after_reach == 1.0 and variant.top_k == 5
-    assert variant.env == "PointSpiralMaze-Viz" and variant.num_codes == spiral.num_codes
+    for env in ("PointSpiralMaze-Viz", "PointNMaze-Viz"):
+        base = config_lib.load_preset(env)
+        variant = config_lib.load_preset(f"{env}-explore")
+        named = set(config_lib.load_yaml(os.path.join(config_lib.CONFIG_DIR,
+                                                      f"{env}-explore.yaml"))) - {"base"}
+        differ = {f for f in config_lib.FIELDS if getattr(base, f) != getattr(variant, f)}
+        assert differ == named and variant.explore_after_reach == 1.0 and variant.top_k == 5
+        assert variant.env == env and variant.num_codes == base.num_codes
+        assert variant.vq_resample_every == 100
     (tmp_path / "a.yaml").write_text("base: tiny\nseeds: 3\n")
     (tmp_path / "b.yaml").write_text("base: a.yaml\ncritic_lr: 0.5\n")  # relative to b.yaml
     assert config_lib.load_preset(str(tmp_path / "b.yaml")) == \
@@ -1083,6 +1085,21 @@ def test_a_preset_file_may_start_from_another(tmp_path):
     (tmp_path / "c.yaml").write_text("base: tiny\nbatchsize: 4\n")
     with pytest.raises(ValueError, match="batchsize"):
         config_lib.load_preset(str(tmp_path / "c.yaml"))
+
+
+@pytest.mark.parametrize("preset, run", [
+    ("PointNMaze-Viz-explore", "pointnmaze_viz_h100_session52_seed1_explore1_resample"),
+    ("PointSpiralMaze-Viz-explore", "pointspiralmaze_viz_h200_session51_seed2_explore1_keepall")])
+def test_a_shipped_variant_is_the_config_of_the_runs_it_cites(preset, run):
+    """The committed runs behind a variant ran with flags on top of the base preset; the
+    variant must give every field those runs had, the seed aside (an edit to either side of the
+    recipe shows here)."""
+    path = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "results", run,
+                        "config.json")
+    with open(path) as f:
+        ran = config_lib.from_dict(json.load(f)["config"])
+    variant = config_lib.load_preset(preset)
+    assert variant.replace(seed=ran.seed) == ran
 
 
 def test_bad_sweeps_refused():

@@ -31,6 +31,12 @@
 # (`train --resume`; the extra flags may then only be --env-steps N, more than it was given),
 # which works on a machine still warm from the call before: its /tmp survives (session 49).
 #   RESUME=1 bash benchmarks/reproduce.sh PointSpiralMaze-Viz-explore 1 420 "$OUT" --env-steps 200000
+# A call's own cap: CALL_S=N (seconds from this script's start; give the call's timeout less
+# what runs before the script, e.g. the pip install) runs the inspection and the goal-by-goal
+# evaluation under `timeout` with what is left of N less 20 s, and skips them (saying so) when
+# less than 60 s would be left, so the lines after them (the cache tar, the redrawn curves)
+# still run: session 52's seed-1 call trained to its 560-s limit and the 600-s cap cut its
+# inspection, and with it everything after.
 set -euo pipefail
 preset=${1:?preset}; seeds=${2:-4}; limit=${3:-500}; out=${4:-results_$preset}; shift $(( $# < 4 ? $# : 4 ))
 here=$(cd "$(dirname "$0")/.." && pwd)
@@ -85,14 +91,25 @@ for f in metrics.jsonl config.json summary.json $figs; do
   [ -f "$run/$f" ] && cp "$run/$f" "$out/"
 done
 if [ "$rc" != 0 ]; then echo "training exited with $rc; what it wrote is in $out" >&2; exit "$rc"; fi
-python3 benchmarks/inspect_run.py "$run" --out "$run" 2>&1 | grep --line-buffered -v "import warp\|import mujoco_warp"
+# what is left of CALL_S for one more step, less a 20-s reserve ("" without CALL_S: no limit)
+left() { [ -z "${CALL_S:-}" ] && return 0; echo $(( CALL_S - SECONDS - 20 )); }
+# run "$@" under what is left, or say it is skipped (under 60 s left)
+in_time() {
+  local what=$1 t; shift; t=$(left)
+  if [ -z "$t" ]; then "$@"; return; fi
+  if [ "$t" -lt 60 ]; then echo "CALL_S=$CALL_S: $what skipped, ${t} s left" >&2; return 0; fi
+  timeout "$t" "$@" || echo "CALL_S=$CALL_S: $what ended or was cut ($?) at ${t} s" >&2
+}
+in_time "the inspection" python3 benchmarks/inspect_run.py "$run" --out "$run" 2>&1 \
+  | grep --line-buffered -v "import warp\|import mujoco_warp"
 for f in diag.json diag.png; do
   [ -f "$run/$f" ] && cp "$run/$f" "$out/"
 done
 # the n-way mazes: success goal by goal (the trainer's evaluation mixes the goals), printed
 # into log.txt only (OUT holds 8 files already); about a minute more on a GPU
 case "$env" in
-  *3Way*|*2Way*) python3 benchmarks/eval_goals.py "$run" --episodes 32 2>&1 \
+  *3Way*|*2Way*) in_time "the goal-by-goal evaluation" \
+                   python3 benchmarks/eval_goals.py "$run" --episodes 32 2>&1 \
                    | grep --line-buffered -v "import warp\|import mujoco_warp" || true ;;
 esac
 if [ -n "${CACHE_OUT:-}" ]; then

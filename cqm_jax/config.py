@@ -73,6 +73,15 @@ class Config:
     # benchmarks/results/goal_view_ambiguity_pointn_viz_cpu.md). "random" shows the goal's
     # place from every side as the agent's images do. The success test reads the x-y only.
     goal_heading: str = "zero"
+    # image envs with an ego camera (PointNMaze-Viz; ours; static): the camera's pose, the
+    # env's own by default (height 1 of the walls' 2, 20 degrees below the horizon, a 90-degree
+    # field of view). SPEC and the paper say only "ego-centric camera". Why configurable: on
+    # the CPU's offline probe (session 53, benchmarks/results/offline_probe_pointn_viz_camera_
+    # cpu_session53/) the critic reads the maze distance between views of different episodes
+    # far better from a camera above the walls (height 4, tilt 60) than from the env's own.
+    camera_height: float = 1.0
+    camera_tilt_deg: float = 20.0
+    camera_fov_deg: float = 90.0
     # --- agent (static)
     hidden: tuple = (256, 256, 256)
     batch_size: int = 1024
@@ -408,6 +417,13 @@ def is_image_env(name: str) -> bool:
     return name.endswith("-Viz")
 
 
+# the image envs whose camera rides on the agent (tests/test_config.py checks this against
+# envs_mjx's registry, so an env added there cannot be missed here)
+EGO_CAMERA_ENVS = ("PointNMaze-Viz",)
+EGO_CAMERA_FIELDS = {"camera_height": "camera_height", "camera_tilt_deg": "tilt_deg",
+                     "camera_fov_deg": "fov_deg"}  # config field -> env constructor keyword
+
+
 def _coerce(name: str, value: Any) -> Any:
     """Turn a YAML/CLI value into the field's type, or raise naming the field."""
     default = FIELDS[name].default
@@ -570,6 +586,13 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(cfg.goal_heading in ("zero", "random"), "goal_heading", "must be 'zero' or 'random'")
     need(cfg.goal_heading == "zero" or is_image_env(cfg.env), "goal_heading",
          f"only image envs (-Viz) render goal images; env {cfg.env!r} has none")
+    need(cfg.camera_height > 0, "camera_height", "must be above the floor (> 0)")
+    need(-90 < cfg.camera_tilt_deg < 90, "camera_tilt_deg", "must lie in (-90, 90) degrees")
+    need(0 < cfg.camera_fov_deg < 180, "camera_fov_deg", "must lie in (0, 180) degrees")
+    for f in EGO_CAMERA_FIELDS:
+        need(getattr(cfg, f) == FIELDS[f].default or cfg.env in EGO_CAMERA_ENVS, f,
+             f"only envs with an ego camera ({', '.join(EGO_CAMERA_ENVS)}) have one to pose; "
+             f"env {cfg.env!r} has none")
     if is_image_env(cfg.env):
         need(cfg.image_size % 16 == 0, "image_size",
              "must be a multiple of 16 (the conv VQ-VAE halves it four times)")

@@ -81,6 +81,9 @@ FIELD_HELP = {
     "activation_dtype": "actor/critic hidden layers after the first: float32, or bfloat16 (params, Adam, first/output layers, losses stay float32); ours",
     "conv_impl": "image envs: how convolutions run, auto (matmul on CPUs, xla elsewhere), xla (nn.Conv) or matmul (strided slices + one matmul, the same parameters; vmaps over members as batched matmuls); ours",
     "goal_heading": "image envs: heading of the final goal's rendered image, zero (facing +x) or random (uniform per episode); ours",
+    "camera_height": "ego-camera envs (PointNMaze-Viz): camera height, the walls are 2 (env's own 1.0); ours",
+    "camera_tilt_deg": "ego-camera envs: camera pitch below the horizon in degrees (env's own 20); ours",
+    "camera_fov_deg": "ego-camera envs: field of view in degrees (env's own 90); ours",
     "image_shift": "image envs: DrQ random shift, pixels of edge padding before a random crop of every image an agent update reads (0: off); ours",
     "conv_dtype": "image envs: every convolution's computation dtype (critic encoders, conv VQ-VAE): float32, or bfloat16 (params, Adam, Dense layers, codebook, losses stay float32); ours",
     "max_nodes": "landmark graph capacity (paper 300)",
@@ -402,6 +405,8 @@ def make_env(cfg: Config, **overrides):
     if config_lib.is_image_env(cfg.env):
         kw["image_size"] = cfg.image_size
         kw["goal_heading"] = cfg.goal_heading
+    if cfg.env in config_lib.EGO_CAMERA_ENVS:
+        kw.update({k: getattr(cfg, f) for f, k in config_lib.EGO_CAMERA_FIELDS.items()})
     if cfg.horizon:
         kw["horizon"] = cfg.horizon
     return envs_mjx.make(cfg.env, **{**kw, **overrides})

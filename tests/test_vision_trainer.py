@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import envs_mjx
 from cqm_jax import checkpoint as ckpt
 from cqm_jax import config as config_lib
 from cqm_jax import curriculum as curr_lib
@@ -315,6 +316,29 @@ def test_config_image_shift_and_conv_impl_reach_the_agent_and_vq(trainer, env):
     assert train.make_env(CFG.replace(goal_heading="random")).goal_heading == "random"
 
 
+def test_the_ego_camera_is_posed_from_the_config():
+    """The config's defaults are the env's own pose (same camera, same images); a pose set in
+    the config reaches the renderer; a top-down env refuses one, naming the field."""
+    from cqm_jax import train
+    assert CFG.env == "PointNMaze-Viz"
+    own = envs_mjx.make(CFG.env, physics=False, image_size=CFG.image_size)
+    assert train.make_env(CFG).camera == own.camera
+    cfg = CFG.replace(camera_height=4.0, camera_tilt_deg=60.0, camera_fov_deg=100.0)
+    config_lib.validate(cfg, 20)
+    cam = train.make_env(cfg).camera
+    assert (cam.height, cam.tilt_deg, cam.fov_deg) == (4.0, 60.0, 100.0)
+    with pytest.raises(ValueError, match=r"camera_tilt_deg:.*PointSpiralMaze-Viz.*60\.0"):
+        config_lib.validate(CFG.replace(env="PointSpiralMaze-Viz", camera_tilt_deg=60.0), 20)
+
+
+def test_the_ego_camera_envs_are_those_of_the_registry():
+    """config.EGO_CAMERA_ENVS (read before any env is built) names exactly the registered image
+    envs whose camera is ego-centric."""
+    ego = [n for n in envs_mjx.list_envs() if config_lib.is_image_env(n)
+           and envs_mjx.make(n, physics=False).camera.mode == "ego"]
+    assert ego == sorted(config_lib.EGO_CAMERA_ENVS)
+
+
 def test_matmul_convs_give_the_image_agent_the_same_update(image_agent):
     """``conv_impl="matmul"``: the image agent's parameters are those of "xla" and its update
     agrees to float rounding (through Adam's first step, to a fraction of the step); vmapped
@@ -550,7 +574,9 @@ def test_image_goal_noise_moves_landmarks_within_free_space_and_renders_them(tra
                                          ("landmarks", "replay"), ("vq_buffer_size", 5000),
                                          ("horizon", -1), ("conv_dtype", "float16"),
                                          ("image_shift", 999), ("image_shift", -2),
-                                         ("conv_impl", "fft")])
+                                         ("conv_impl", "fft"),
+                                         ("camera_height", 0.0), ("camera_tilt_deg", 90.0),
+                                         ("camera_fov_deg", 180.0)])
 def test_bad_image_config_names_field_and_value(field, value):
     bad = CFG.replace(**{field: value})
     with pytest.raises(ValueError, match=rf"{field}:.*{value!r}"):

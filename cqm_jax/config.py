@@ -82,6 +82,11 @@ class Config:
     camera_height: float = 1.0
     camera_tilt_deg: float = 20.0
     camera_fov_deg: float = 90.0
+    # "ego" turns with the agent's heading (the env's own); "track" (MuJoCo's camera mode of
+    # that name; ours, session 54) rides on the agent with the same pose but looks along the
+    # world's +y whatever the agent's heading, and sees the agent's heading arrow: a place then
+    # looks the same from any heading (envs_mjx/render.py).
+    camera_mode: str = "ego"
     # --- agent (static)
     hidden: tuple = (256, 256, 256)
     batch_size: int = 1024
@@ -421,7 +426,8 @@ def is_image_env(name: str) -> bool:
 # envs_mjx's registry, so an env added there cannot be missed here)
 EGO_CAMERA_ENVS = ("PointNMaze-Viz",)
 EGO_CAMERA_FIELDS = {"camera_height": "camera_height", "camera_tilt_deg": "tilt_deg",
-                     "camera_fov_deg": "fov_deg"}  # config field -> env constructor keyword
+                     "camera_fov_deg": "fov_deg", "camera_mode": "camera"}  # field -> env kw
+CAMERA_MODES = ("ego", "track")
 
 
 def _coerce(name: str, value: Any) -> Any:
@@ -589,6 +595,7 @@ def validate(cfg: Config, horizon: int | None = None) -> None:
     need(cfg.camera_height > 0, "camera_height", "must be above the floor (> 0)")
     need(-90 < cfg.camera_tilt_deg < 90, "camera_tilt_deg", "must lie in (-90, 90) degrees")
     need(0 < cfg.camera_fov_deg < 180, "camera_fov_deg", "must lie in (0, 180) degrees")
+    need(cfg.camera_mode in CAMERA_MODES, "camera_mode", f"must be one of {CAMERA_MODES}")
     for f in EGO_CAMERA_FIELDS:
         need(getattr(cfg, f) == FIELDS[f].default or cfg.env in EGO_CAMERA_ENVS, f,
              f"only envs with an ego camera ({', '.join(EGO_CAMERA_ENVS)}) have one to pose; "

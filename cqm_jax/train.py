@@ -84,6 +84,7 @@ FIELD_HELP = {
     "camera_height": "ego-camera envs (PointNMaze-Viz): camera height, the walls are 2 (env's own 1.0); ours",
     "camera_tilt_deg": "ego-camera envs: camera pitch below the horizon in degrees (env's own 20); ours",
     "camera_fov_deg": "ego-camera envs: field of view in degrees (env's own 90); ours",
+    "camera_mode": "ego-camera envs: ego (turns with the agent's heading, the env's own) or track (same pose, looks along world +y whatever the heading, sees the agent); ours",
     "image_shift": "image envs: DrQ random shift, pixels of edge padding before a random crop of every image an agent update reads (0: off); ours",
     "conv_dtype": "image envs: every convolution's computation dtype (critic encoders, conv VQ-VAE): float32, or bfloat16 (params, Adam, Dense layers, codebook, losses stay float32); ours",
     "max_nodes": "landmark graph capacity (paper 300)",

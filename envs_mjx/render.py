@@ -19,7 +19,10 @@ which never move, are cast once at build.
 
 Cameras (:class:`Camera`): ``"ego"`` sits at the agent's x-y at height ``height``, looks along
 its heading tilted down by ``tilt_deg``, perspective with ``fov_deg`` (square image, so the
-same horizontally and vertically); ``"topdown"`` is orthographic, looking straight down on a
+same horizontally and vertically), and does not see the agent's own body; ``"track"`` (MuJoCo's
+camera mode of that name) sits and looks the same way but along the fixed world heading
+``yaw_deg`` instead of the agent's, so a place looks the same whichever way the agent faces,
+and it sees the agent (its heading arrow shows which way it faces); ``"topdown"`` is orthographic, looking straight down on a
 square of side ``span`` centred at ``center``, image right = +x and image up = +y (a true view
 from above, so the ASCII map, whose rows grow in +y downwards, appears flipped vertically).
 Image row 0 is the top. :func:`camera_mjcf` writes the same camera as an MJCF ``<camera>``.
@@ -46,21 +49,24 @@ BACKGROUND_RGB = (0.62, 0.74, 0.88)
 class Camera:
     """A pixel camera; see the module doc for the two modes. All lengths in world units."""
 
-    mode: str  # "ego" or "topdown"
+    mode: str  # "ego", "track" or "topdown"
     size: int = 64  # image is size x size
     fov_deg: float = 90.0  # ego: field of view
     height: float = 1.0  # ego: camera z (walls are 2 high, the point sphere's top is at 1)
     tilt_deg: float = 20.0  # ego: pitch below the horizon
+    yaw_deg: float = 90.0  # track: the world heading it looks along (degrees from +x; 90: +y)
     center: tuple[float, float] = (0.0, 0.0)  # topdown: x-y of the view centre
     span: float = 0.0  # topdown: side of the square view
     top_z: float = 10.0  # topdown: height of the ray origins
 
     def __post_init__(self):
-        if self.mode not in ("ego", "topdown"):
-            raise ValueError(f"mode: must be 'ego' or 'topdown', got {self.mode!r}")
+        if self.mode not in ("ego", "track", "topdown"):
+            raise ValueError(f"mode: must be 'ego', 'track' or 'topdown', got {self.mode!r}")
         if not (isinstance(self.size, (int, np.integer)) and self.size > 0):
             raise ValueError(f"size: must be a positive integer, got {self.size!r}")
-        if self.mode == "ego":
+        if self.mode in ("ego", "track"):
+            if not math.isfinite(self.yaw_deg):
+                raise ValueError(f"yaw_deg: must be finite, got {self.yaw_deg!r}")
             if not 0 < self.fov_deg < 180:
                 raise ValueError(f"fov_deg: must lie in (0, 180), got {self.fov_deg!r}")
             if not -90 < self.tilt_deg < 90:
@@ -99,7 +105,11 @@ def camera_rays_soa(camera: Camera, qpos: jax.Array):
              jnp.full(a.shape, camera.top_z, jnp.float32))
         zero = jnp.zeros(a.shape, jnp.float32)
         return o, (zero, zero, zero - 1.0)
-    ct, st = jnp.cos(qpos[2]), jnp.sin(qpos[2])
+    if camera.mode == "track":
+        yaw = math.radians(camera.yaw_deg)
+        ct, st = math.cos(yaw), math.sin(yaw)
+    else:
+        ct, st = jnp.cos(qpos[2]), jnp.sin(qpos[2])
     tilt = math.radians(camera.tilt_deg)
     ca, sa = math.cos(tilt), math.sin(tilt)
     k = math.tan(math.radians(camera.fov_deg) / 2)
@@ -123,12 +133,19 @@ def camera_rays(camera: Camera, qpos: jax.Array):
 
 
 def camera_mjcf(camera: Camera, name: str = "render_cam") -> str:
-    """The same camera as an MJCF ``<camera>``: put an ego camera inside the agent's body and a
-    top-down one in the worldbody (MuJoCo cameras look along their -z, y up, x right)."""
+    """The same camera as an MJCF ``<camera>``: put an ego or track camera inside the agent's
+    body and a top-down one in the worldbody (MuJoCo cameras look along their -z, y up, x
+    right). A track camera keeps the world orientation it has at ``qpos0``, where the agent's
+    heading is 0, so its axes are written in the world frame."""
+    t = math.radians(camera.tilt_deg)
     if camera.mode == "ego":
-        t = math.radians(camera.tilt_deg)
         return (f'<camera name="{name}" pos="0 0 {camera.height}" fovy="{camera.fov_deg}" '
                 f'xyaxes="0 -1 0 {math.sin(t)} 0 {math.cos(t)}"/>')
+    if camera.mode == "track":  # right (sin y, -cos y, 0), up (cos y sin t, sin y sin t, cos t)
+        cy, sy, ct, st = (math.cos(math.radians(camera.yaw_deg)),
+                          math.sin(math.radians(camera.yaw_deg)), math.cos(t), math.sin(t))
+        return (f'<camera name="{name}" mode="track" pos="0 0 {camera.height}" '
+                f'fovy="{camera.fov_deg}" xyaxes="{sy} {-cy} 0 {cy * st} {sy * st} {ct}"/>')
     cx, cy = camera.center
     return (f'<camera name="{name}" pos="{cx} {cy} {camera.top_z}" projection="orthographic" '
             f'fovy="{camera.span}" xyaxes="1 0 0 0 1 0"/>')
@@ -330,8 +347,8 @@ class Renderer:
     """``render(qpos) -> (size, size, 3) uint8`` and ``cast(qpos) -> (depth, geom, normal)`` for
     one agent state ``qpos = (x, y, theta)`` (vmap for a batch; pure, jit-able).
 
-    The ego camera excludes the agent's own body; the top-down camera casts the walls and the
-    floor once here, at build, and per call only the agent's few geoms.
+    The ego camera excludes the agent's own body, the track camera sees it; the top-down camera
+    casts the walls and the floor once here, at build, and per call only the agent's few geoms.
     """
 
     def __init__(self, scene: Scene, camera: Camera):
@@ -346,6 +363,8 @@ class Renderer:
         o, d = camera_rays_soa(self.camera, qpos)
         if self._static is None:
             t, g = cast_static(self.scene, o, d)
+            if self.camera.mode == "track":
+                t, g = cast_agent(self.scene, qpos, o, d, (t, g))
         else:
             t, g = cast_agent(self.scene, qpos, o, d, tuple(map(jnp.asarray, self._static)))
         return o, d, t, g

@@ -78,7 +78,7 @@ class VisionState:
 def _with_camera(xml: str, camera: render_lib.Camera) -> str:
     """Add the renderer's camera to the MJCF so MuJoCo can render the same view."""
     cam = render_lib.camera_mjcf(camera)
-    anchor = '<joint name="ballx"' if camera.mode == "ego" else "</worldbody>"
+    anchor = '<joint name="ballx"' if camera.mode in ("ego", "track") else "</worldbody>"
     if anchor not in xml:
         raise ValueError(f"xml: cannot place the camera, {anchor!r} not found in the model")
     return xml.replace(anchor, cam + "\n      " + anchor, 1)
@@ -91,7 +91,9 @@ class VisionPointMazeEnv(XYGoalTask):
     """A point maze seen through a 64x64 camera; pure ``reset``/``step`` (jit- and vmap-able).
 
     ``camera`` is ``"ego"`` (on the agent, along its heading; ``fov_deg``, ``tilt_deg``,
-    ``camera_height``) or ``"topdown"`` (orthographic over the whole maze). ``colour_walls``
+    ``camera_height``), ``"track"`` (ours: posed as ``"ego"`` but along the fixed world
+    heading ``yaw_deg``, seeing the agent; :mod:`envs_mjx.render`) or ``"topdown"``
+    (orthographic over the whole maze). ``colour_walls``
     paints each wall cell its own colour (:func:`wall_colours`). ``sphere_radius`` and
     ``arrow_scale`` size the drawn agent only. ``goal_heading`` (ours) is the heading the
     final goal's image is rendered with when ``reset`` draws the goal: ``"zero"`` (facing +x,
@@ -106,13 +108,13 @@ class VisionPointMazeEnv(XYGoalTask):
     def __init__(self, grid, *, name: str = "PointMaze-Viz", camera: str = "ego",
                  horizon: int = 200, goal_radius: float = 0.5, image_size: int = 64,
                  fov_deg: float = 90.0, tilt_deg: float = 20.0, camera_height: float = 1.0,
-                 colour_walls: bool = False, sphere_radius: float = 0.5,
+                 yaw_deg: float = 90.0, colour_walls: bool = False, sphere_radius: float = 0.5,
                  arrow_scale: float = 1.0, goal_heading: str = "zero", **point_kwargs):
         if goal_heading not in GOAL_HEADINGS:
             raise ValueError(f"goal_heading: must be one of {GOAL_HEADINGS}, got {goal_heading!r}")
         self.goal_heading = goal_heading
-        if camera not in ("ego", "topdown"):
-            raise ValueError(f"camera: must be 'ego' or 'topdown', got {camera!r}")
+        if camera not in ("ego", "track", "topdown"):
+            raise ValueError(f"camera: must be 'ego', 'track' or 'topdown', got {camera!r}")
         if not sphere_radius > 0:
             raise ValueError(f"sphere_radius: must be positive, got {sphere_radius!r}")
         if not arrow_scale > 0:
@@ -122,9 +124,10 @@ class VisionPointMazeEnv(XYGoalTask):
         self.inner = point_lib.PointMazeEnv(grid, name=name, horizon=horizon,
                                             goal_radius=goal_radius, **point_kwargs)
         self.name, self.spec = name, self.inner.spec
-        if camera == "ego":
-            self.camera = render_lib.Camera("ego", size=image_size, fov_deg=fov_deg,
-                                            tilt_deg=tilt_deg, height=camera_height)
+        if camera in ("ego", "track"):
+            self.camera = render_lib.Camera(camera, size=image_size, fov_deg=fov_deg,
+                                            tilt_deg=tilt_deg, height=camera_height,
+                                            yaw_deg=yaw_deg)
         else:
             self.camera = render_lib.topdown_camera(self.spec.extent, size=image_size)
         xml = point_lib.point_maze_xml(self.spec, sphere_radius, arrow_scale,

@@ -6,7 +6,8 @@ Tolerances (float32 JAX against float64 MuJoCo, same model, same rays):
   depth      relative error <= 1e-5 where the ids agree (seen: <= 1e-6)
   normal     cosine >= 0.999 where the ids agree
   GL render  >= 99% of pixels same geom (rasterised vs ray-cast edges), depth rel. <= 1e-3 on
-             99% of agreeing pixels (a 24-bit depth buffer)
+             99% of agreeing pixels off the agent (a 24-bit depth buffer), <= 2e-2 on the
+             agent (GL's sphere is a tessellated mesh; seen <= 8.6e-3 from the track camera)
 """
 
 import os
@@ -28,8 +29,15 @@ VIZ = ["PointNMaze-Viz", "PointSpiralMaze-Viz"]
 ID_AGREEMENT, DEPTH_RTOL, NORMAL_COS = 0.995, 1e-5, 0.999
 
 
-@pytest.fixture(scope="module", params=VIZ)
+# PointNMaze-Viz with the track camera (ours): posed as session 53's probe's high ego camera,
+# but along the fixed world heading yaw_deg 30 (not an axis, so a sign slip cannot cancel)
+TRACK = dict(camera="track", camera_height=4.0, tilt_deg=60.0, yaw_deg=30.0)
+
+
+@pytest.fixture(scope="module", params=VIZ + ["PointNMaze-Viz/track"])
 def env(request):
+    if request.param.endswith("/track"):
+        return envs_mjx.make(request.param.split("/")[0], **TRACK)
     return envs_mjx.make(request.param)
 
 
@@ -180,16 +188,43 @@ def test_mujoco_gl_renderer_agrees(env, tmp_path):
     t, g, _ = map(np.asarray, jax.jit(jax.vmap(env.renderer.cast))(jnp.asarray(qpos)))
     _, dirs = jax.vmap(lambda q: render_lib.camera_rays(env.camera, q))(jnp.asarray(qpos))
     th, tilt = qpos[:, 2], np.radians(env.camera.tilt_deg)
-    if env.camera.mode == "ego":  # GL depth is along the camera axis, not along the ray
+    if env.camera.mode == "track":  # the camera's heading is the world's yaw_deg
+        th = np.full_like(th, np.radians(env.camera.yaw_deg))
+    if env.camera.mode != "topdown":  # GL depth is along the camera axis, not along the ray
         fwd = np.stack([np.cos(th) * np.cos(tilt), np.sin(th) * np.cos(tilt),
                         -np.sin(tilt) * np.ones_like(th)], -1)
         t = t * np.einsum("bpk,bk->bp", np.asarray(dirs), fwd).reshape(t.shape)
+    agent = np.r_[env.renderer.scene.sphere_geoms, env.renderer.scene.agent_box_geoms]
     for k in range(len(qpos)):
         same = g[k] == gl_geom[k]
         assert same.mean() >= 0.99, (k, same.mean())
         hit = same & (g[k] >= 0)
         rel = np.abs(t[k][hit] - ref["depth"][k][hit]) / t[k][hit]
-        assert np.quantile(rel, 0.99) <= 1e-3, (k, np.quantile(rel, 0.99))
+        on_agent = np.isin(g[k][hit], agent)
+        assert np.quantile(rel[~on_agent], 0.99) <= 1e-3, (k, np.quantile(rel[~on_agent], 0.99))
+        if on_agent.any():  # GL draws the sphere as a tessellated mesh (track: <= 8.6e-3 seen)
+            assert rel[on_agent].max() <= 2e-2, (k, rel[on_agent].max())
+
+
+def test_the_track_camera_sees_a_place_the_same_from_any_heading():
+    """The track camera's view of the maze does not turn with the agent: at one x-y and two
+    headings every pixel off the agent is the same geom at the same depth; the ego camera's
+    view turns, and the track camera sees the agent's arrow turn."""
+    track, ego = envs_mjx.make("PointNMaze-Viz", **TRACK), envs_mjx.make("PointNMaze-Viz")
+    agent = np.r_[track.renderer.scene.sphere_geoms, track.renderer.scene.agent_box_geoms]
+    arrow = track.renderer.scene.agent_box_geoms
+    xy = sample_qpos(track, 4, seed=6)[:2, :2]
+    for x, y in xy:
+        q = jnp.asarray([[x, y, 0.3], [x, y, 2.4]], jnp.float32)
+        t, g, _ = map(np.asarray, jax.vmap(track.renderer.cast)(q))
+        off = ~np.isin(g[0], agent) & ~np.isin(g[1], agent)
+        assert off.mean() > 0.9
+        np.testing.assert_array_equal(g[0][off], g[1][off])
+        np.testing.assert_allclose(t[0][off], t[1][off], rtol=1e-5)
+        assert np.isin(g, arrow).any(axis=(1, 2)).all()  # the heading arrow is in view
+        assert (np.isin(g[0], arrow) != np.isin(g[1], arrow)).any()  # and it turned
+        ge = np.asarray(jax.vmap(ego.renderer.cast)(q)[1])
+        assert (ge[0] != ge[1]).mean() > 0.1
 
 
 def test_images_and_render_state(env):
@@ -309,6 +344,10 @@ def test_bad_arguments_raise_value_errors():
         render_lib.Camera("topdown", span=0.0)
     with pytest.raises(ValueError, match="mode"):
         render_lib.Camera("fisheye")
+    with pytest.raises(ValueError, match="yaw_deg"):
+        render_lib.Camera("track", yaw_deg=float("nan"))
+    with pytest.raises(ValueError, match="tilt_deg"):
+        render_lib.Camera("track", tilt_deg=90.0)
     capsule = mujoco.MjModel.from_xml_string(
         '<mujoco><worldbody><geom type="plane" size="5 5 1"/><body name="torso">'
         '<joint type="slide" axis="1 0 0"/><geom name="cap" type="capsule" size="0.2 0.5"/>'

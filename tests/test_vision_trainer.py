@@ -326,7 +326,9 @@ def test_the_ego_camera_is_posed_from_the_config():
     cfg = CFG.replace(camera_height=4.0, camera_tilt_deg=60.0, camera_fov_deg=100.0)
     config_lib.validate(cfg, 20)
     cam = train.make_env(cfg).camera
-    assert (cam.height, cam.tilt_deg, cam.fov_deg) == (4.0, 60.0, 100.0)
+    assert (cam.mode, cam.height, cam.tilt_deg, cam.fov_deg) == ("ego", 4.0, 60.0, 100.0)
+    cam = train.make_env(cfg.replace(camera_mode="track")).camera
+    assert (cam.mode, cam.height, cam.tilt_deg, cam.yaw_deg) == ("track", 4.0, 60.0, 90.0)
     with pytest.raises(ValueError, match=r"camera_tilt_deg:.*PointSpiralMaze-Viz.*60\.0"):
         config_lib.validate(CFG.replace(env="PointSpiralMaze-Viz", camera_tilt_deg=60.0), 20)
 
@@ -576,7 +578,8 @@ def test_image_goal_noise_moves_landmarks_within_free_space_and_renders_them(tra
                                          ("image_shift", 999), ("image_shift", -2),
                                          ("conv_impl", "fft"),
                                          ("camera_height", 0.0), ("camera_tilt_deg", 90.0),
-                                         ("camera_fov_deg", 180.0)])
+                                         ("camera_fov_deg", 180.0),
+                                         ("camera_mode", "topdown")])
 def test_bad_image_config_names_field_and_value(field, value):
     bad = CFG.replace(**{field: value})
     with pytest.raises(ValueError, match=rf"{field}:.*{value!r}"):

@@ -19,12 +19,13 @@ which never move, are cast once at build.
 
 Cameras (:class:`Camera`): ``"ego"`` sits at the agent's x-y at height ``height``, looks along
 its heading tilted down by ``tilt_deg``, perspective with ``fov_deg`` (square image, so the
-same horizontally and vertically), and does not see the agent's own body; ``"track"`` (MuJoCo's
-camera mode of that name) sits and looks the same way but along the fixed world heading
-``yaw_deg`` instead of the agent's, so a place looks the same whichever way the agent faces,
-and it sees the agent (its heading arrow shows which way it faces); ``"topdown"`` is orthographic, looking straight down on a
-square of side ``span`` centred at ``center``, image right = +x and image up = +y (a true view
-from above, so the ASCII map, whose rows grow in +y downwards, appears flipped vertically).
+same horizontally and vertically), and does not see the agent's own body; ``"track"``
+(MuJoCo's camera mode of that name) sits and looks the same way but along the fixed world
+heading ``yaw_deg`` instead of the agent's, so a place looks the same whichever way the agent
+faces, and it sees the agent (its heading arrow shows which way it faces); ``"topdown"`` is
+orthographic, looking straight down on a square of side ``span`` centred at ``center``, image
+right = +x and image up = +y (a true view from above, so the ASCII map, whose rows grow in +y
+downwards, appears flipped vertically).
 Image row 0 is the top. :func:`camera_mjcf` writes the same camera as an MJCF ``<camera>``.
 """
 
@@ -47,7 +48,7 @@ BACKGROUND_RGB = (0.62, 0.74, 0.88)
 
 @dataclasses.dataclass(frozen=True)
 class Camera:
-    """A pixel camera; see the module doc for the two modes. All lengths in world units."""
+    """A pixel camera; see the module doc for the three modes. All lengths in world units."""
 
     mode: str  # "ego", "track" or "topdown"
     size: int = 64  # image is size x size

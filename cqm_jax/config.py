@@ -422,8 +422,9 @@ def is_image_env(name: str) -> bool:
     return name.endswith("-Viz")
 
 
-# the image envs whose camera rides on the agent (tests/test_config.py checks this against
-# envs_mjx's registry, so an env added there cannot be missed here)
+# the image envs whose camera rides on the agent, and the modes of such a camera
+# (tests/test_vision_trainer.py checks both against envs_mjx, so an env or a mode added there
+# cannot be missed here; config imports nothing of envs_mjx)
 EGO_CAMERA_ENVS = ("PointNMaze-Viz",)
 EGO_CAMERA_FIELDS = {"camera_height": "camera_height", "camera_tilt_deg": "tilt_deg",
                      "camera_fov_deg": "fov_deg", "camera_mode": "camera"}  # field -> env kw

@@ -46,6 +46,10 @@ LIGHT_DIR = (0.35, 0.55, -0.76)  # direction the light travels (normalised at us
 BACKGROUND_RGB = (0.62, 0.74, 0.88)
 
 
+AGENT_CAMERAS = ("ego", "track")  # the perspective cameras that ride on the agent
+MODES = AGENT_CAMERAS + ("topdown",)
+
+
 @dataclasses.dataclass(frozen=True)
 class Camera:
     """A pixel camera; see the module doc for the three modes. All lengths in world units."""
@@ -61,11 +65,11 @@ class Camera:
     top_z: float = 10.0  # topdown: height of the ray origins
 
     def __post_init__(self):
-        if self.mode not in ("ego", "track", "topdown"):
-            raise ValueError(f"mode: must be 'ego', 'track' or 'topdown', got {self.mode!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode: must be one of {MODES}, got {self.mode!r}")
         if not (isinstance(self.size, (int, np.integer)) and self.size > 0):
             raise ValueError(f"size: must be a positive integer, got {self.size!r}")
-        if self.mode in ("ego", "track"):
+        if self.mode in AGENT_CAMERAS:
             if not math.isfinite(self.yaw_deg):
                 raise ValueError(f"yaw_deg: must be finite, got {self.yaw_deg!r}")
             if not 0 < self.fov_deg < 180:
@@ -138,14 +142,13 @@ def camera_mjcf(camera: Camera, name: str = "render_cam") -> str:
     body and a top-down one in the worldbody (MuJoCo cameras look along their -z, y up, x
     right). A track camera keeps the world orientation it has at ``qpos0``, where the agent's
     heading is 0, so its axes are written in the world frame."""
-    t = math.radians(camera.tilt_deg)
-    if camera.mode == "ego":
-        return (f'<camera name="{name}" pos="0 0 {camera.height}" fovy="{camera.fov_deg}" '
-                f'xyaxes="0 -1 0 {math.sin(t)} 0 {math.cos(t)}"/>')
-    if camera.mode == "track":  # right (sin y, -cos y, 0), up (cos y sin t, sin y sin t, cos t)
-        cy, sy, ct, st = (math.cos(math.radians(camera.yaw_deg)),
-                          math.sin(math.radians(camera.yaw_deg)), math.cos(t), math.sin(t))
-        return (f'<camera name="{name}" mode="track" pos="0 0 {camera.height}" '
+    if camera.mode in AGENT_CAMERAS:  # heading y in the frame the axes are written in (ego:
+        # the body's, 0): right (sin y, -cos y, 0), up (cos y sin t, sin y sin t, cos t)
+        t = math.radians(camera.tilt_deg)
+        y = math.radians(camera.yaw_deg) if camera.mode == "track" else 0.0
+        cy, sy, ct, st = math.cos(y), math.sin(y), math.cos(t), math.sin(t)
+        mode = ' mode="track"' if camera.mode == "track" else ""
+        return (f'<camera name="{name}"{mode} pos="0 0 {camera.height}" '
                 f'fovy="{camera.fov_deg}" xyaxes="{sy} {-cy} 0 {cy * st} {sy * st} {ct}"/>')
     cx, cy = camera.center
     return (f'<camera name="{name}" pos="{cx} {cy} {camera.top_z}" projection="orthographic" '

@@ -78,7 +78,7 @@ class VisionState:
 def _with_camera(xml: str, camera: render_lib.Camera) -> str:
     """Add the renderer's camera to the MJCF so MuJoCo can render the same view."""
     cam = render_lib.camera_mjcf(camera)
-    anchor = '<joint name="ballx"' if camera.mode in ("ego", "track") else "</worldbody>"
+    anchor = '<joint name="ballx"' if camera.mode in render_lib.AGENT_CAMERAS else "</worldbody>"
     if anchor not in xml:
         raise ValueError(f"xml: cannot place the camera, {anchor!r} not found in the model")
     return xml.replace(anchor, cam + "\n      " + anchor, 1)
@@ -113,8 +113,8 @@ class VisionPointMazeEnv(XYGoalTask):
         if goal_heading not in GOAL_HEADINGS:
             raise ValueError(f"goal_heading: must be one of {GOAL_HEADINGS}, got {goal_heading!r}")
         self.goal_heading = goal_heading
-        if camera not in ("ego", "track", "topdown"):
-            raise ValueError(f"camera: must be 'ego', 'track' or 'topdown', got {camera!r}")
+        if camera not in render_lib.MODES:
+            raise ValueError(f"camera: must be one of {render_lib.MODES}, got {camera!r}")
         if not sphere_radius > 0:
             raise ValueError(f"sphere_radius: must be positive, got {sphere_radius!r}")
         if not arrow_scale > 0:
@@ -124,7 +124,7 @@ class VisionPointMazeEnv(XYGoalTask):
         self.inner = point_lib.PointMazeEnv(grid, name=name, horizon=horizon,
                                             goal_radius=goal_radius, **point_kwargs)
         self.name, self.spec = name, self.inner.spec
-        if camera in ("ego", "track"):
+        if camera in render_lib.AGENT_CAMERAS:
             self.camera = render_lib.Camera(camera, size=image_size, fov_deg=fov_deg,
                                             tilt_deg=tilt_deg, height=camera_height,
                                             yaw_deg=yaw_deg)

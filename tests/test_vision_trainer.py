@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 import envs_mjx
+from envs_mjx import render as render_lib
 from cqm_jax import checkpoint as ckpt
 from cqm_jax import config as config_lib
 from cqm_jax import curriculum as curr_lib
@@ -335,10 +336,11 @@ def test_the_ego_camera_is_posed_from_the_config():
 
 def test_the_ego_camera_envs_are_those_of_the_registry():
     """config.EGO_CAMERA_ENVS (read before any env is built) names exactly the registered image
-    envs whose camera is ego-centric."""
+    envs whose camera is ego-centric, and config.CAMERA_MODES the renderer's agent cameras."""
     ego = [n for n in envs_mjx.list_envs() if config_lib.is_image_env(n)
            and envs_mjx.make(n, physics=False).camera.mode == "ego"]
     assert ego == sorted(config_lib.EGO_CAMERA_ENVS)
+    assert config_lib.CAMERA_MODES == render_lib.AGENT_CAMERAS
 
 
 def test_matmul_convs_give_the_image_agent_the_same_update(image_agent):
